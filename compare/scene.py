@@ -223,6 +223,9 @@ class DemSettings:
     radius: float = _field(0.0144, check=positive)
     packing: str = _field("hexagonal", check=choices("hexagonal", "square", "mesh"))
     lattice_angle: float = _field(0.0, doc="degrees; rotates the lattice to expose lattice bias")
+    fit: str = _field("spacing", check=choices("spacing", "nodes"),
+                      doc="lattice fit to the body: keep R, stretch the spacing (the thesis's counts), or "
+                          "a regular lattice with discs on the two x faces (supports there hold discs on the face)")
     radii: tuple[float, ...] = _field((), doc="graded radii for packing = mesh, coarse to fine")
     bond_model: str = _field("griffiths-mustoe", check=choices("griffiths-mustoe", "tavarez-plesha", "none"))
     ks: float | None = _field(None, check=nonnegative, doc="N/m; overrides the bond model's transverse stiffness")

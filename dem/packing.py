@@ -21,6 +21,15 @@ owns dy), not its bounding box (n - 1) dy + 2 R. The body's extent in the lattic
                    discs of R = 0.0144 m represent 3.4 x 0.22885 m);
   fit = "radius"   keeps the regular lattice and changes R to H / (n_rows sqrt(3)) (square:
                    H / (2 n_rows)); the length is then represented to within dx / 2;
+  fit = "nodes"    a regular lattice whose rows fill the height exactly (R changed to
+                   H / (n_rows sqrt(3)), square: H / (2 n_rows)) and whose columns are
+                   aligned on the body's two faces x' = min and max: every other row of a
+                   hexagonal lattice (every row of a square one) has a disc centred ON each
+                   face, dx = W / n_cols (stretched by < 1 / (2 n_cols)). A support on such
+                   a face then holds discs that lie on it, so a clamp is at the face, not a
+                   rigid zone about R deep behind the first free discs (the spacing fit's
+                   O(R) error: -4 R / L in a cantilever's tip deflection). The discs on a
+                   face own half a cell (`cell`), for a consistent lumped mass;
   fit = "none"     the nominal lattice, centred in the bounding box.
 Disc centres are kept where they fall inside the polygons (holes and notches excluded).
 The represented dimensions and area are returned so that they can be reported.
@@ -38,7 +47,7 @@ import numpy as np
 from .errors import DemInputError
 
 LATTICES = ("hexagonal", "square")
-FITS = ("spacing", "radius", "none")
+FITS = ("spacing", "radius", "nodes", "none")
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,9 @@ class Packing:
         triangulation's area).
     bonds: (M, 2) int64 for mesh packings (the mesh edges), None for lattices (find them
         with dem.bonds.find_bonds).
+    cell: (N,) m^2, the area each disc stands for where it is not the same for all
+        (fit = "nodes": half a cell on the faces; 0 for the face anchors that
+        compare.runners.dem_continuum adds on supported faces), else None (every disc: dx dy).
     """
 
     position: np.ndarray
@@ -66,6 +78,7 @@ class Packing:
     represented_size: tuple = (0.0, 0.0)
     represented_area: float = 0.0
     bonds: np.ndarray | None = None
+    cell: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -73,10 +86,12 @@ class Packing:
 
     def meta(self) -> dict:
         """JSON-ready description for the run directory's meta.json."""
-        return {"packing": self.kind, "discs": int(self.n), "angle": float(self.angle),
+        discs = self.radius if self.cell is None else self.radius[self.cell > 0]
+        return {"packing": self.kind, "discs": int(discs.size), "angle": float(self.angle),
+                "anchors": int(self.n - discs.size),
                 "rows": int(self.rows), "columns": int(self.columns),
                 "spacing": [float(s) for s in self.spacing],
-                "radius_min": float(self.radius.min()), "radius_max": float(self.radius.max()),
+                "radius_min": float(discs.min()), "radius_max": float(discs.max()),
                 "represented_size": [float(s) for s in self.represented_size],
                 "represented_area": float(self.represented_area)}
 
@@ -136,7 +151,7 @@ def lattice_packing(polygons, radius: float, kind: str = "hexagonal", angle: flo
 
     polygons: list of (K, 2) arrays (m), outer boundary first, holes after.
     radius: R (m). kind: "hexagonal" | "square". angle: lattice rotation (rad).
-    fit: "spacing" | "radius" | "none" (module docstring). Rotated lattices (angle != 0)
+    fit: "spacing" | "radius" | "nodes" | "none" (module docstring). Rotated lattices (angle != 0)
     use the fit of the rotated bounding box, which is exact only for bodies aligned
     with the lattice; they are meant for the bias study, not for the geometry fit.
     """
@@ -156,11 +171,11 @@ def lattice_packing(polygons, radius: float, kind: str = "hexagonal", angle: flo
     hexagonal = kind == "hexagonal"
     dx, dy = 2.0 * R, (math.sqrt(3.0) * R if hexagonal else 2.0 * R)
     rows = max(1, int(round(H / dy)))
-    if fit == "radius":
+    if fit in ("radius", "nodes"):
         R = H / (rows * (math.sqrt(3.0) if hexagonal else 2.0))
         dx, dy = 2.0 * R, (math.sqrt(3.0) * R if hexagonal else 2.0 * R)
     cols = max(1, int(round(W / dx)))
-    if fit == "spacing":
+    if fit in ("spacing", "nodes"):
         dx, dy = W / cols, H / rows
     # lattice origin: the represented block cols*dx x rows*dy centred on the bounding box
     x0 = lo[0] + 0.5 * (W - cols * dx)
@@ -169,21 +184,39 @@ def lattice_packing(polygons, radius: float, kind: str = "hexagonal", angle: flo
     # the polygon test keeps the ones inside
     extra = 0 if angle == 0.0 else int(math.ceil(max(W, H) / min(dx, dy)))
     k = np.arange(-extra, rows + extra)
-    j = np.arange(-extra, cols + extra)
+    j = np.arange(-extra, cols + extra + (1 if fit == "nodes" else 0))
     kk, jj = np.meshgrid(k, j, indexing="ij")
-    shift = np.where(kk % 2 == 1, 0.25, -0.25) * dx if hexagonal else 0.0
-    xl = x0 + (jj + 0.5) * dx + shift
+    if fit == "nodes":
+        # columns on the faces: even rows at x0 + j dx (j = 0..cols), odd rows (hexagonal)
+        # half a spacing in (j = 0..cols-1); the faces' discs own half a cell
+        odd = (kk % 2 == 1) if hexagonal else np.zeros_like(kk, dtype=bool)
+        xl = x0 + (jj + np.where(odd, 0.5, 0.0)) * dx
+        valid = ~(odd & (jj == cols))
+        half = ~odd & ((jj == 0) | (jj == cols))
+        cell = np.where(half, 0.5, 1.0) * dx * dy
+    else:
+        shift = np.where(kk % 2 == 1, 0.25, -0.25) * dx if hexagonal else 0.0
+        xl = x0 + (jj + 0.5) * dx + shift
+        valid = np.ones(kk.shape, dtype=bool)
+        cell = np.full(kk.shape, dx * dy)
     yl = y0 + (kk + 0.5) * dy
-    pts_local = np.column_stack([xl.ravel(), yl.ravel()])
+    pts_local = np.column_stack([xl[valid], yl[valid]])
+    cell = cell[valid]
     pts = pts_local @ rot.T
-    keep = points_in_polygons(polys, pts)
+    # discs centred on a face (fit = "nodes") are tested a hair inside it
+    probe = pts_local.copy()
+    if fit == "nodes":
+        probe[:, 0] = np.clip(probe[:, 0], lo[0] + 1e-9 * W, hi[0] - 1e-9 * W)
+    keep = points_in_polygons(polys, probe @ rot.T)
     pts = np.ascontiguousarray(pts[keep])
+    cell = cell[keep]
     if pts.shape[0] == 0:
         raise DemInputError(f"no disc of radius {R:.4g} m fits inside the body")
     n = pts.shape[0]
     return Packing(position=pts, radius=np.full(n, R), kind=kind, angle=float(angle),
                    rows=rows, columns=cols, spacing=(dx, dy),
-                   represented_size=(cols * dx, rows * dy), represented_area=n * dx * dy)
+                   represented_size=(cols * dx, rows * dy), represented_area=float(cell.sum()),
+                   cell=np.ascontiguousarray(cell) if fit == "nodes" else None)
 
 
 def mesh_edges(triangles) -> np.ndarray:

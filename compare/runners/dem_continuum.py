@@ -48,7 +48,7 @@ def build_packing(scene: Scene, polygons):
             raise InputError("dem.packing: 'mesh' needs a linear triangle mesh of the .geo")
         return pk.mesh_packing(data.nodes, data.cells)
     return pk.lattice_packing(polygons, d.radius, kind=d.packing, angle=math.radians(d.lattice_angle),
-                              fit="spacing" if d.lattice_angle == 0 else "none")
+                              fit=d.fit if d.lattice_angle == 0 else "none")
 
 
 def continuum_system(scene: Scene):
@@ -78,6 +78,9 @@ def continuum_system(scene: Scene):
             kn_b = lt.calibrate_families(bonds, pack.spacing[0] * pack.spacing[1], m.E, m.nu)
             # kn_b follows the bonds' own order (make_bonds sorts its pairs): rebuild from those
             bonds = bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks, triangles=mesh.triangles)
+        if pack.cell is not None and scene.supports:
+            pack, bonds, mesh = _face_anchors(scene, pack, bonds, mesh)
+            R = pack.radius
         if scene.dem.regions:
             # a second material: the bonds of each region carry its stiffness (E_region / E)
             mid = 0.5 * (pack.position[bonds.pairs[:, 0]] + pack.position[bonds.pairs[:, 1]])
@@ -94,6 +97,7 @@ def continuum_system(scene: Scene):
     gamma = m.rho * GRAVITY
     gamma_star = pk.corrected_unit_weight(gamma, body_area, R)
     fixed = np.zeros((n, 3), dtype=bool)
+    anchors = np.flatnonzero(pack.cell == 0.0) if pack.cell is not None else np.zeros(0, np.int64)
     for i, sup in enumerate(scene.supports):
         idx = _group_particles(scene, sup.group, pack.position, R, f"supports[{i}].group", pack)
         # a disc's rotation is held only where `fix` names "rot" (a clamp); without it a
@@ -102,8 +106,16 @@ def continuum_system(scene: Scene):
         # translations, like a short flat platen
         for c in sup.fix:
             fixed[idx, {"x": 0, "y": 1, "rot": 2}[c]] = True
-    particles = dem.make_particles(pack.position, R, unit_weight=gamma_star, fixed=fixed,
-                                   gravity_magnitude=GRAVITY)
+    fixed[anchors, 2] = True      # face anchors (fit = "nodes") are points of the face: no spin
+    if pack.cell is not None:
+        # discs on a face own half a cell: lumped mass by cell, the body's mass in total
+        # (face anchors own none: held, they get a nominal mass that no force ever moves)
+        cell = np.where(pack.cell > 0, pack.cell, 1e-6 * float(pack.cell.max()))
+        particles = dem.make_particles(pack.position, R, mass=m.rho * cell * (body_area / float(pack.cell.sum())),
+                                       fixed=fixed)
+    else:
+        particles = dem.make_particles(pack.position, R, unit_weight=gamma_star, fixed=fixed,
+                                       gravity_magnitude=GRAVITY)
     loads, gravity = _loads(scene, pack, particles)
     K = lt.assemble_stiffness(bonds, n)
     # the critical step from the assembled lattice (rotations included): exact (Lanczos) up
@@ -148,6 +160,84 @@ def continuum_system(scene: Scene):
     }
     post = ContinuumPost(scene, pack, mesh, part, particles, lever=lever, stiffness=K)
     return system, [], meta, post
+
+
+ANCHOR_RADIUS = 0.05   # x R: face anchors are points; small enough to bond to nothing else
+
+
+def _face_anchors(scene: Scene, pack, bonds, mesh):
+    """Anchor points on supported faces for the rows that have no disc there (fit = "nodes").
+
+    On a face of a `nodes` lattice every other row has a disc centred on the face, held by
+    the support; the rows between end half a spacing short of it, so their last horizontal
+    fibre (length dx / 2) would be missing and the clamp would act only through the
+    diagonals: a soft clamp (the cantilever then bends +1.4% more at every R, the error
+    O(R), measured). Each such row gets an anchor: a point disc (radius ANCHOR_RADIUS R,
+    cell 0) at the projection of its end disc on the face, bonded to it by that half-length
+    fibre, kn (and ks) of the end disc's most nearly parallel bond x its length / dx/2 (a
+    bar's stiffness goes as 1 / length). The anchors lie on the support's curve, so the
+    support holds them; they are in no triangle of the virtual mesh (stress recovery and
+    plasticity are the lattice's) and bond to nothing else (they are closer than
+    R + tolerance only to their own row's disc)."""
+    import dataclasses
+
+    import dem.bonds as bd
+    import dem.packing as pk
+    from .. import geometry
+
+    params = dict(scene.geometry.parameters)
+    dims = geometry.describe(scene.geometry.file, params).groups
+    pos, R = pack.position, pack.radius
+    dx = pack.spacing[0]
+    on_face = np.zeros(pack.n, bool)
+    anchors, owners = [], []
+    for sup in scene.supports:
+        if dims.get(sup.group) == 0:
+            continue
+        segs = np.asarray(geometry.curve_segments(scene.geometry.file, params, group=sup.group), float)
+        on = pk.particles_near_segments(pos, R, segs, distance_factor=0.25)
+        if len(on) == 0:
+            continue
+        on_face[on] = True
+        near = pk.particles_near_segments(pos, R, segs, distance_factor=0.75 * dx / float(R.min()))
+        for i in np.setdiff1d(near, on):
+            # the projection of the row's end disc on the nearest segment
+            best = None
+            for (a, b) in segs:
+                e = b - a
+                lam = float(np.clip(np.dot(pos[i] - a, e) / max(np.dot(e, e), 1e-300), 0.0, 1.0))
+                q = a + lam * e
+                d = float(np.hypot(*(pos[i] - q)))
+                if best is None or d < best[0]:
+                    best = (d, q)
+            anchors.append(best[1])
+            owners.append(i)
+    if not anchors:
+        return pack, bonds, mesh
+    n0, g = pack.n, len(anchors)
+    apos = np.asarray(anchors, float)
+    owners = np.asarray(owners, np.int64)
+    pairs = [bonds.pairs]
+    kn, ks = [bonds.kn], [bonds.ks]
+    gkn, gks = np.zeros(g), np.zeros(g)
+    for k, i in enumerate(owners):
+        mine = np.flatnonzero((bonds.pairs[:, 0] == i) | (bonds.pairs[:, 1] == i))
+        v = apos[k] - pos[i]
+        length = float(np.hypot(*v))
+        cosang = np.abs(np.cos(bonds.rest_angle[mine] - math.atan2(v[1], v[0])))
+        b = mine[int(np.argmax(cosang))]
+        scale = float(bonds.rest_length[b]) / length
+        gkn[k], gks[k] = bonds.kn[b] * scale, bonds.ks[b] * scale
+    pairs.append(np.column_stack([owners, n0 + np.arange(g)]))
+    kn.append(gkn)
+    ks.append(gks)
+    position = np.vstack([pos, apos])
+    radius = np.concatenate([R, np.full(g, ANCHOR_RADIUS * float(R.min()))])
+    new_bonds = bd.make_bonds(position, radius, np.vstack(pairs), np.concatenate(kn), np.concatenate(ks),
+                              triangles=mesh.triangles)
+    new_pack = dataclasses.replace(pack, position=position, radius=radius,
+                                   cell=np.concatenate([pack.cell, np.zeros(g)]))
+    return new_pack, new_bonds, dataclasses.replace(mesh, reference=position)
 
 
 def first_frequency(K, mass, inertia, fixed) -> float:
@@ -223,7 +313,12 @@ def _group_particles(scene: Scene, group: str, pos, R, where: str, pack=None) ->
         # a lattice stretched by the fit (dx > 2 R) puts the staggered row's first disc at
         # 0.75 dx > 1.5 R: measure the reach in half spacings then, or half the rows are missed
         stretch = max(1.0, 0.5 * pack.spacing[0] / float(np.min(R))) if pack is not None and pack.spacing[0] > 0 else 1.0
-        idx = pk.particles_near_segments(pos, R, segs, distance_factor=SUPPORT_DISTANCE * stretch * (1 + 1e-6))
+        idx = np.zeros(0, np.int64)
+        if pack is not None and pack.cell is not None:
+            # fit = "nodes": the discs centred on the group's curve, where the lattice has them
+            idx = pk.particles_near_segments(pos, R, segs, distance_factor=0.25)
+        if len(idx) == 0:
+            idx = pk.particles_near_segments(pos, R, segs, distance_factor=SUPPORT_DISTANCE * stretch * (1 + 1e-6))
     if len(idx) == 0:
         raise InputError(f"{where}: no disc lies near group {group!r} (dem.radius {scene.dem.radius} too large?)")
     return idx
