@@ -163,63 +163,120 @@ def test_cantilever_dynamic_peak_and_period(tmp_path, cli_module, sdof_run):
     assert meta["resolution"]["particles"] == 1062
 
 
-@pytest.mark.slow
-def test_cantilever_error_vs_R(tmp_path, cli_module):
-    """cantilever-gravity-linear: how the lattice's error depends on R (issue 5 asks for
-    "about first order" over R = 0.0288, 0.0144, 0.0072). That was NOT reproduced; what holds:
+def _fem_static_tip(cli, out, scene, probe, *sets):
+    """uy (m) at `probe` of the scene's static linear FEM solution (P2 triangles, h 0.02)."""
+    r = cli("run", scene, "--method", "fem", "--out", out, "--set", "fem.scheme=static", "--set", "fem.steps=1",
+            "--set", "fem.mesh_size=0.02", "--set", "fem.cell=triangle", "--set", "material.model=linear", *sets)
+    assert r.returncode == 0, r.stderr
+    t, uy = _probe(out, probe, "uy")
+    return float(uy[-1])
 
-    Static tip deflection (exact solve K d = f of the run's own lattice, static_response)
-    against Euler-Bernoulli m g L^4 / (8 E' I) = 8.970 mm, spacing fit (SPEC 5):
-    measured R = 0.0288 (5 rows): +4.92%, 0.0144 (9): -0.58%, 0.0072 (18): -0.93%,
-    0.0036 (37): +0.21%. Not monotone, no rate to fit. Why:
-      - the 5-row lattice lumps the section into 5 rows, each owning dy: its second
-        moment is sum dy y_k^2 = (1 - 1/n^2) H^3 / 12, so it bends 1 / (1 - 1/25) - 1 =
-        +4.17% more; with beam theory's own +0.48% (Timoshenko shear, the continuum is
-        softer than EB) that predicts +4.7%, measured +4.9%. This lumping is inherent to a
-        lattice fitted to the body's area (SPEC 5's fit), not a kernel error (the kernel
-        matches the assembled K to 1e-7). fit = "radius" measures +2.6% only because it
-        shortens the beam 0.5% (L^4: -2.1%), which hides, not removes, the same +4.8%.
-      - from 9 rows on, 1/n^2 (<= 1.2%) is of the size of the other O(1%) effects that do
-        not shrink smoothly with R: the fit's distortion of each lattice (dy/(sqrt 3 R)
-        = 1.02, 1.02, 0.996) corrected by calibrate_families, the clamp's two staggered
-        rows, beam theory vs the plane-strain continuum (0.5%). The errors there are 1%
-        and change sign.
-    Dynamic first peak (sudden gravity, R = 0.0288 and 0.0144, to 1.6 s) against the
-    exact EB modal series (-18.17 mm): measured +5.06% and -0.46%: it follows the static
-    error (the dynamics adds < 1.5%: period and mode shape), so the 5% at 5 rows is the
-    static lumping above.
-    Asserted: the 5-row static error within 1% of the lumped-row prediction; every lattice
-    of >= 9 rows within 1.5% static; the finest (37 rows) within 0.5%; each first-peak
-    error within 1.5% of its lattice's static error. A FEM reference on the same body, and
-    a lattice fitted to the bending stiffness, would be needed for a clean rate.
-    """
+
+def _static_errors(scene, fem_uy, radii, fit):
+    """{R: (static probe-0 uy error vs FEM, rows, discs)} of the exact lattice solve K d = f."""
     from compare.runners.dem_continuum import static_response
 
+    out = {}
+    for R in radii:
+        _, u, meta = static_response(scene.with_(dem__radius=R, dem__fit=fit))
+        pkm = meta["resolution"]["packing"]
+        out[R] = (float(u[0, 1]) / fem_uy - 1.0, pkm["rows"], pkm["discs"])
+    return out
+
+
+def _rate(errors):
+    """Least-squares slope of log|e| against log R."""
+    R = np.array(sorted(errors))
+    e = np.array([abs(errors[r][0]) for r in R])
+    return float(np.polyfit(np.log(R), np.log(e), 1)[0])
+
+
+def _lumping(n):
+    """Extra deflection of n lattice rows each lumping dy at its centre line: the section's
+    second moment is sum dy y_k^2 = (1 - 1/n^2) H^3 / 12 (midpoint rule), so 1/(1 - 1/n^2) - 1."""
+    return 1.0 / (1.0 - 1.0 / n ** 2) - 1.0
+
+
+def test_nodes_fit_puts_discs_and_anchors_on_the_supported_faces():
+    """dem.fit = "nodes" on the clamped beam (2.0 x 0.3 m, R 0.01 -> 17 rows of R' =
+    0.3 / (17 sqrt 3) = 0.010189 m): even rows (9) have a disc centred on each face x = 0
+    and x = 2, the odd rows (8) end dx / 2 short of it and get an anchor there (16); the
+    cells sum to the body's area exactly (faces own half cells, anchors none) and the masses
+    to rho V (round-off); every disc on a clamped face and every anchor is held in x, y and
+    rotation, no other disc is."""
+    from compare.runners.dem_continuum import continuum_system
+
+    scene = load_scene("clamped-beam")
+    assert scene.dem.fit == "nodes"
+    system, _, meta, post = continuum_system(scene)
+    pack, p = post.pack, system.particles
+    rows = meta["resolution"]["packing"]["rows"]
+    assert rows == 17 and meta["resolution"]["packing"]["anchors"] == 16
+    R = pack.radius[pack.cell > 0]
+    assert R[0] == pytest.approx(0.3 / (17 * math.sqrt(3.0)), rel=1e-12)
+    x = pack.position[:, 0]
+    on_face = (np.abs(x) < 1e-12) | (np.abs(x - 2.0) < 1e-12)
+    assert on_face.sum() == 2 * 9 + 16
+    assert np.all(on_face[pack.cell == 0])
+    assert float(pack.cell.sum()) == pytest.approx(2.0 * 0.3, rel=1e-12)
+    assert float(p.mass.sum()) == pytest.approx(scene.material.rho * 0.6, rel=1e-5)
+    assert np.array_equal(p.fixed.all(axis=1), on_face) and np.array_equal(p.fixed.any(axis=1), on_face)
+
+
+@pytest.mark.slow
+def test_lattice_fit_convergence(tmp_path, cli_module):
+    """How the lattice's static error falls with R (issue 5: "about first order" over R =
+    0.0288, 0.0144, 0.0072), against the plane-strain continuum on the same body: static
+    linear FEM, P2 triangles h 0.02 (cantilever tip -8.99683 mm; h 0.04 differs by 1.3e-4
+    relative, so the reference's error is two orders below the ones measured; Euler-Bernoulli
+    gives -8.970 mm: the continuum is 0.3% softer, shear).
+
+    Two lattice fits (dem.fit), exact solves K d = f of the run's own lattice:
+      spacing (the thesis's: keeps R, stretches the spacing; 1062 discs at R = 0.0144): a
+        support holds the first two staggered discs of each row (centres 0.5 R and 1.5 R in),
+        so a clamp is a rigid zone about R deep: O(R), -4 R / L in the cantilever's tip, of
+        opposite sign to the rows' lumping (second order, below). Measured, cantilever
+        +4.62 / -0.87 / -1.22 / -0.09% (R 0.0288 / 0.0144 / 0.0072 / 0.0036: not monotone,
+        no rate), clamped beam -5.9 / -3.7 / -1.8% (R 0.02 / 0.01 / 0.005: first order).
+      nodes (regular rows filling H, discs on the supported faces, half-fibre anchors for
+        the rows between): the clamp is at the face. What remains is the lumping of the
+        section into n rows, 1/(1 - 1/n^2) - 1 = +4.17 / +1.25 / +0.31 / +0.07% at 5 / 9 /
+        18 / 37 rows. Measured, cantilever +4.42 / +1.22 / +0.29 / +0.09% (within 0.25
+        points of it), fitted rate 1.9 over the issue's three radii; clamped beam +1.70 /
+        +0.54 / +0.16%, rate 1.7.
+    Asserted: nodes errors positive, falling monotonically, each within 0.4 percentage
+    points of the lumping prediction (the 5-row case's extra 0.25 is the clamp corner's
+    shear, which the prediction ignores); fitted rate over R = 0.0288, 0.0144, 0.0072 at
+    least 1.5 (so "about first order" is met with margin: second order is the lumping's
+    own rate); clamped beam nodes error below 0.4 x the spacing fit's at every R and its
+    rate above 1.3. The spacing fit's errors are printed, and asserted within 1.5% from 9
+    rows on (its mix of O(R) and O(R^2) terms of opposite sign).
+    """
     scene = load_scene("cantilever-gravity-linear")
-    EI, m, q = _cantilever_constants(scene)
-    exact = q * L ** 4 / (8.0 * EI)
-    static = {}
-    for R in (0.0288, 0.0144, 0.0072, 0.0036):
-        _, u, meta = static_response(scene.with_(dem__radius=R))
-        static[R] = (-u[0, 1] / exact - 1.0, meta["resolution"]["packing"]["rows"])
-    print("static tip errors vs EB (error, rows)", static)
-    n5 = static[0.0288][1]
-    assert n5 == 5
-    mat = scene.material                 # Timoshenko shear term E' / (3 kappa G) (H / L)^2, kappa 5/6
-    timoshenko = mat.plane_strain_modulus / (3.0 * (5.0 / 6.0) * mat.E / (2 * (1 + mat.nu))) * (H / L) ** 2
-    predicted = (1.0 + timoshenko) / (1.0 - 1.0 / n5 ** 2) - 1.0
-    assert abs(static[0.0288][0] - predicted) < 0.01, (static, predicted)
-    assert all(abs(e) < 0.015 for R, (e, n) in static.items() if n >= 9), static
-    assert abs(static[0.0036][0]) < 0.005, static
-    t = np.arange(0.0, 1.6 + 1e-9, 0.005)
-    _, peak_eb = first_peak(t, -euler_bernoulli_uniform_tip(t, EI, m, q))
-    for R in (0.0288, 0.0144):
-        run = _dem_cantilever(cli_module, tmp_path / f"r{R}", R, 1e-4)
-        tt, uy = _probe(run, "A", "uy")
-        _, peak = first_peak(tt, uy)
-        err = peak / peak_eb - 1.0
-        print(f"R {R}: first-peak error {err:+.4f}, static {static[R][0]:+.4f}")
-        assert abs(err - static[R][0]) < 0.015, (R, err, static[R])
+    fem_tip = _fem_static_tip(cli_module, tmp_path / "fem_cant", "cantilever-gravity-linear", "A")
+    assert fem_tip == pytest.approx(-8.99683e-3, rel=5e-4)
+    radii = (0.0288, 0.0144, 0.0072, 0.0036)
+    nodes = _static_errors(scene, fem_tip, radii, "nodes")
+    spacing = _static_errors(scene, fem_tip, radii, "spacing")
+    print("cantilever static error vs FEM (error, rows, discs): nodes", nodes, "spacing", spacing)
+    e = [nodes[R][0] for R in radii]
+    assert all(x > 0 for x in e) and all(a > b for a, b in zip(e, e[1:])), nodes
+    for R, (err, n, _) in nodes.items():
+        assert abs(err - _lumping(n)) < 0.004, (R, err, n, _lumping(n))
+    rate = _rate({R: nodes[R] for R in radii[:3]})
+    print(f"fitted rate, nodes fit, R 0.0288..0.0072: {rate:.2f}")
+    assert rate > 1.5, nodes
+    assert all(abs(err) < 0.015 for err, n, _ in spacing.values() if n >= 9), spacing
+
+    beam = load_scene("clamped-beam").with_(material__model="linear")
+    fem_mid = _fem_static_tip(cli_module, tmp_path / "fem_cb", "clamped-beam", "mid")
+    cb_r = (0.02, 0.01, 0.005)
+    cb_nodes = _static_errors(beam, fem_mid, cb_r, "nodes")
+    cb_spacing = _static_errors(beam, fem_mid, cb_r, "spacing")
+    print("clamped-beam static error vs FEM: nodes", cb_nodes, "spacing", cb_spacing)
+    for R in cb_r:
+        assert abs(cb_nodes[R][0]) < 0.4 * abs(cb_spacing[R][0]), (R, cb_nodes, cb_spacing)
+    assert _rate(cb_nodes) > 1.3, cb_nodes
 
 
 # ----------------------------------------------------------------------------- notched beam
