@@ -230,7 +230,7 @@ class DemSettings:
     dt: float | None = _field(None, check=positive)
     dt_factor: float | None = _field(None, check=open_interval(0.0, 10.0))
     damping: float = _field(0.0, check=closed_interval(0.0, 1.0))
-    plasticity: str = _field("none", check=choices("none", "reduced-stiffness", "permanent-set"))
+    plasticity: str = _field("none", check=choices("none", "reduced-stiffness", "reduced-stiffness-thesis", "permanent-set"))
     stress_model: str = _field("neo_hookean", check=choices("neo_hookean", "hencky"))
     threads: int = _field(1, check=positive)
     fill: str = _field("lattice", check=choices("lattice", "random"),

@@ -2,7 +2,8 @@
 
 `make_bond_part(...)` resolves the sub-models once (SPEC 1, STYLE 4):
     bonds       elastic corotational frame bonds (dem.bonds)        always
-    plasticity  none | reduced-stiffness | permanent-set           (dem.plasticity), every k steps
+    plasticity  none | reduced-stiffness | reduced-stiffness-thesis | permanent-set
+                                                                    (dem.plasticity), every k steps
     fracture    none | softening                                    (dem.fracture)
 and returns a `BondedPart`: the `ForcePart` for `System(parts=(part.force_part,),
 contacts=False)` plus the state arrays it updates in place (damage, broken-bond log,
@@ -21,6 +22,8 @@ Kernel data (the tuple passed by the stepper, modified in place):
   29 L0_ref, 30 beta0_ref (M,), 31 node_sum, 32 node_cnt (N,), 33 tri_factor (T,), 34 every
   35 rest_cos, 36 rest_sin (M,): the rest direction (cos, sin) of beta0 the kernels use,
   37 (M,) rad: the beta0 they were computed from (refreshed after permanent-set updates)
+  38 area0 (T,) m^2 reference triangle areas, 39 kbulk (T,) Pa the bulk stiffness the
+  reduced bonds lost, given back per triangle, 40 bulk K (Pa, 0 = the literal thesis model)
 Remapped by the stepper on re-ordering: index fields (0, 1, 20); per-particle fields (31, 32).
 Bonds keep their slots (the order of `bonds`) for the whole run; after a re-ordering the
 parallel kernel rebuilds its layout (its first step defers the stale bonds to a serial pass).
@@ -36,7 +39,7 @@ from numba import njit
 from .bonds import Bonds, make_bond_step, make_layout, rest_directions
 from .errors import DemInputError
 from .fracture import CRACK_AREA_FACTOR, bond_crack_area, check_softening, softening_openings
-from .plasticity import check_plasticity, update_permanent_set, update_reduced_stiffness
+from .plasticity import check_plasticity, triangle_bulk_forces, update_permanent_set, update_reduced_stiffness
 from .state import ForcePart
 from .stress import VirtualMesh, lame
 
@@ -96,6 +99,7 @@ class BondedPart:
         d[35][:] = np.cos(d[3])
         d[36][:] = np.sin(d[3])
         d[37][:] = d[3]
+        d[39][:] = 0.0
 
 
 def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=None, nu=None,
@@ -158,7 +162,9 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
             np.zeros(nfr, dtype=np.int8), layout, np.zeros(1, dtype=np.int64),
             tri, Dm_inv, btri, float(mu), float(lam), float(yield_stress), float(hardening),
             np.zeros((T, 4)), f8(T), bonds.rest_length.copy(), bonds.rest_angle.copy(), f8(n), f8(n),
-            np.ones(T), every, np.cos(beta0), np.sin(beta0), beta0.copy())
+            np.ones(T), every, np.cos(beta0), np.sin(beta0), beta0.copy(),
+            mesh.area.copy() if mesh is not None else f8(0), f8(T),
+            float(lam + 2.0 * mu / 3.0) if plasticity == "reduced-stiffness" else 0.0)
     bending = bool(M) and bool(np.any(bonds.kb > 0))
     kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending)
     part = ForcePart(kernel=kernel, data=data, particle_index_fields=(0, 1, 20),
@@ -175,20 +181,21 @@ def _make_kernel(plasticity, fracture, parallel, bending):
     key = (plasticity, fracture, parallel, bending)
     if key in _KERNELS:
         return _KERNELS[key]
-    step = make_bond_step(fracture, plasticity == "reduced-stiffness", parallel, bending)
-    PL = {"none": 0, "reduced-stiffness": 1, "permanent-set": 2}[plasticity]
+    step = make_bond_step(fracture, plasticity.startswith("reduced-stiffness"), parallel, bending)
+    PL = {"none": 0, "reduced-stiffness": 1, "reduced-stiffness-thesis": 1, "permanent-set": 2}[plasticity]
+    BULK = plasticity == "reduced-stiffness"   # the triangles give back the bulk the bonds lost
 
     @njit
     def kernel(pos, vel, rot, omega, force, moment, t, dt, data):
         (bi, bj, L0, beta0, kn, kb, kfac, width, u0, uf, shear_c, shear_mu, umax, damage, broken,
          log_t, log_xy, log_cause, layout, counter, tri, Dm_inv, btri, mu, lam, sy, hard, eps_p, alpha,
-         L0r, b0r, nsum, ncnt, tfac, every, rc, rs, rdir) = data
+         L0r, b0r, nsum, ncnt, tfac, every, rc, rs, rdir, area0, kbulk, bulk) = data
         dpl = 0.0
         if PL != 0:
             if counter[0] % every == 0:
                 if PL == 1:
-                    dpl = update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sy, bi, bj, L0, beta0,
-                                                   kn, kb, kfac, nsum, ncnt, tfac)
+                    dpl = update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sy, hard, bi, bj, L0,
+                                                   beta0, kn, kb, kfac, nsum, ncnt, tfac, area0, kbulk, bulk)
                 else:
                     dpl = update_permanent_set(pos, rot, tri, Dm_inv, mu, lam, sy, hard, eps_p, alpha,
                                                btri, bi, bj, L0r, b0r, L0, beta0, kn, kb)
@@ -196,6 +203,8 @@ def _make_kernel(plasticity, fracture, parallel, bending):
             counter[0] += 1
         e, d = step(pos, rot, t, bi, bj, L0, rc, rs, kn, kb, kfac, width, u0, uf, shear_c, shear_mu,
                     umax, damage, broken, log_t, log_xy, log_cause, layout, force, moment)
+        if BULK:
+            e += triangle_bulk_forces(pos, tri, area0, kbulk, force)
         return e, d + dpl
 
     _KERNELS[key] = kernel

@@ -39,14 +39,32 @@ from .bonds import frame_bond
 from .errors import DemInputError
 from .stress import VirtualMesh, lame, neo_hookean_cauchy, triangle_F, von_mises
 
-PLASTICITY_MODELS = ("none", "reduced-stiffness", "permanent-set")
+PLASTICITY_MODELS = ("none", "reduced-stiffness", "reduced-stiffness-thesis", "permanent-set")
 
 
 @njit(cache=True)
-def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, bi, bj, L0, beta0, kn, kb, kfac,
-                             node_sum, node_cnt, tri_factor):
-    """Thesis 5.13-5.14: recompute kfac (M,) in place; returns the stored-energy change
-    booked as dissipation (J/m). tri_factor (T,) receives f_T."""
+def secant_factor(q, mu, sigma_y, hardening):
+    """J2 secant factor mu_s / mu (<= 1) for a trial von Mises stress q = 3 mu eps_eq (Pa):
+    Hencky's deformation theory with linear isotropic hardening H,
+    q_s = (sigma_y + H eps_eq) / (1 + H / (3 mu)) on the yield branch; for H = 0 this is
+    the thesis's sigma_Y / sigma_eff, which tends to sigma_y / (3 mu eps_eq), never to 0
+    at a finite strain."""
+    if q <= sigma_y:
+        return 1.0
+    eps_eq = q / (3.0 * mu)
+    qs = (sigma_y + hardening * eps_eq) / (1.0 + hardening / (3.0 * mu))
+    return min(1.0, qs / q)
+
+
+@njit(cache=True)
+def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, hardening, bi, bj, L0, beta0, kn, kb,
+                             kfac, node_sum, node_cnt, tri_factor, area0, kbulk, bulk):
+    """Thesis 5.13-5.14 with the bulk kept: recompute kfac (M,) and kbulk (T,) in place.
+
+    tri_factor (T,) receives f_T; kbulk_T = (1 - f) bulk, f the mean of the triangle's node
+    factors (= the mean of its three bonds' kfac), bulk = K (Pa) the 3D bulk modulus.
+    area0 (T,) m^2 reference areas. Returns the stored-energy change at fixed positions
+    (bonds and triangles), booked as dissipation (J/m)."""
     n = pos.shape[0]
     for i in range(n):
         node_sum[i] = 0.0
@@ -54,8 +72,7 @@ def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, bi, bj, L0
     for t in range(tri.shape[0]):
         F11, F12, F21, F22 = triangle_F(pos, tri, Dm_inv, t)
         sxx, syy, sxy, szz = neo_hookean_cauchy(F11, F12, F21, F22, mu, lam)
-        q = von_mises(sxx, syy, sxy, szz)
-        f = 1.0 if q <= sigma_y else sigma_y / q
+        f = secant_factor(von_mises(sxx, syy, sxy, szz), mu, sigma_y, hardening)
         tri_factor[t] = f
         for c in range(3):
             node_sum[tri[t, c]] += f
@@ -73,7 +90,53 @@ def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, bi, bj, L0
             u = math.sqrt(dx * dx + dy * dy) - L0[b]
             diss += 0.5 * kn[b] * (kfac[b] - new) * u * u
             kfac[b] = new
+    if bulk > 0.0:
+        for t in range(tri.shape[0]):
+            f = 0.0
+            for c in range(3):
+                f += node_sum[tri[t, c]] / node_cnt[tri[t, c]]
+            new = (1.0 - f / 3.0) * bulk
+            if new != kbulk[t]:
+                lj = math.log(max(_jacobian(pos, tri, area0, t), 1e-300))
+                diss += 0.5 * area0[t] * (kbulk[t] - new) * lj * lj
+                kbulk[t] = new
     return diss
+
+
+@njit(cache=True)
+def _jacobian(pos, tri, area0, t):
+    a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+    A = 0.5 * ((pos[b, 0] - pos[a, 0]) * (pos[c, 1] - pos[a, 1]) - (pos[c, 0] - pos[a, 0]) * (pos[b, 1] - pos[a, 1]))
+    return A / area0[t]
+
+
+@njit(cache=True, fastmath={"contract", "arcp", "nsz"}, error_model="numpy")
+def triangle_bulk_forces(pos, tri, area0, kbulk, force):
+    """The bulk the reduced bonds lost, given back per triangle: ADD the forces (N, 2) N of
+    U_T = A0_T kbulk_T (ln J_T)^2 / 2 (J_T = A_T / A0_T, triangles counter-clockwise).
+    Returns the energy (J/m). J_T <= 0 (an inverted triangle) gives NaN: the stepper's
+    non-finite check stops the run (exit 3)."""
+    energy = 0.0
+    for t in range(tri.shape[0]):
+        k = kbulk[t]
+        if k == 0.0:
+            continue
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        xa, ya = pos[a, 0], pos[a, 1]
+        xb, yb = pos[b, 0], pos[b, 1]
+        xc, yc = pos[c, 0], pos[c, 1]
+        A = 0.5 * ((xb - xa) * (yc - ya) - (xc - xa) * (yb - ya))
+        J = A / area0[t]
+        lj = math.log(J) if J > 0.0 else math.nan
+        g = 0.5 * k * lj / J          # dU/dA / 2 (dA/dx carries the 1/2)
+        force[a, 0] -= g * (yb - yc)
+        force[a, 1] -= g * (xc - xb)
+        force[b, 0] -= g * (yc - ya)
+        force[b, 1] -= g * (xa - xc)
+        force[c, 0] -= g * (ya - yb)
+        force[c, 1] -= g * (xb - xa)
+        energy += 0.5 * area0[t] * k * lj * lj
+    return energy
 
 
 @njit(cache=True)
