@@ -171,6 +171,7 @@ def update_permanent_set(pos, rot, tri, Dm_inv, mu, lam, sigma_y, hardening, eps
             eps_p[t, 2] += c * sxy
             eps_p[t, 3] += c * szz
             alpha[t] += dg
+    vol_shift = lam / (2.0 * (lam + mu))
     diss = 0.0
     for b in range(bi.shape[0]):
         pxx = 0.0
@@ -189,6 +190,12 @@ def update_permanent_set(pos, rot, tri, Dm_inv, mu, lam, sigma_y, hardening, eps
         pxx /= cnt
         pyy /= cnt
         pxy /= cnt
+        # the bonds' rest strain a: the in-plane lattice stress lambda tr(E - a) + 2 mu (E - a)
+        # must equal J2's lambda tr(E) + 2 mu (E - eps_p) (tr eps_p = 0 in 3D, so the in-plane
+        # trace of eps_p, = -eps_p_zz, is no volume change): a = eps_p - shift I
+        shift = vol_shift * (pxx + pyy)
+        pxx -= shift
+        pyy -= shift
         c = math.cos(ref_angle[b])
         s_ = math.sin(ref_angle[b])
         enn = c * c * pxx + 2 * c * s_ * pxy + s_ * s_ * pyy
