@@ -22,6 +22,13 @@ FEM_B_UY = np.array([0.0000, -0.0123, -0.0494, -0.1131, -0.2112, -0.3156, -0.428
 FEM_T = np.linspace(0.0, 1.0, 21)
 
 
+@pytest.fixture(scope="module")
+def cli_module():
+    from conftest import femdem
+
+    return femdem
+
+
 def _probe(run, probe, q):
     rows = [r for r in csv.DictReader(open(run / "probes.csv")) if r["probe"] == probe]
     return np.array([float(r["t"]) for r in rows]), np.array([float(r[q]) for r in rows])
