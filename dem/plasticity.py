@@ -1,18 +1,54 @@
 """Plasticity of the bonded lattice (thesis 5.4), updated every k steps on the virtual mesh.
 
-Both models work on the virtual triangles of dem.stress (reference centres, one Gauss
+The models work on the virtual triangles of dem.stress (reference centres, one Gauss
 point each) and change the bonds; they are jitted kernels called from the bond part
-every `every` steps (dem.bonds.make_bond_part).
+every `every` steps (dem.bonded.make_bond_part).
 
-reduced-stiffness (the thesis's model, 5.13-5.14):
-    per triangle  f_T = min(1, sigma_Y / sigma_eff), sigma_eff the von Mises stress of
-                  the neo-Hookean stress (5.11-5.12) at the current positions
+reduced-stiffness-thesis (the thesis's model as written, 5.13-5.14):
+    per triangle  f_T = secant_factor(sigma_eff) = sigma_Y / sigma_eff (<= 1; with linear
+                  hardening H the deformation-theory value, see secant_factor),
+                  sigma_eff the von Mises stress of the neo-Hookean stress (5.11-5.12)
     per disc      f_i = mean of f_T over its triangles (1 if it has none)
     per bond      kn_ij = kn (f_i + f_j) / 2
-  The recovered stress is scaled to the yield surface, sigma f_T. This is a secant
-  (path-independent) model: unloading restores the stiffness and there is no permanent
-  set; the change of stored energy when kn changes at fixed positions,
+  A secant (path-independent) model: unloading restores the stiffness and there is no
+  permanent set; the change of stored energy when kn changes at fixed positions,
   (kn_old - kn_new) u^2 / 2, is booked as "dissipated" and can be negative on unloading.
+
+  Why it cannot carry a plastic hinge (measured on s-beam-j2, which collapses in FEM J2:
+  its clamp hinge reaches eps_p 1.4 at probe A by 1 s). The factor is the right secant
+  modulus for the DEVIATORIC response (mu_s / mu for J2 under the triangle's current
+  strain: sigma_y / (3 mu eps_eq) for perfect plasticity, small but never 0), but it
+  scales whole bonds. For a hexagonal lattice of frame bonds (dem.bonds)
+      lambda = sqrt(3)/4 (kn - ks),  mu = sqrt(3)/4 (kn + ks)  ->  lambda + mu = sqrt(3)/2 kn,
+  so the in-plane bulk modulus depends on kn only: scaling kn by f scales the bulk by f
+  too, while J2 flow is isochoric and keeps the bulk K = lambda + 2 mu / 3. Measured: at
+  the clamp f fell to 0.02 by 0.2 s and 0.002 by 0.3 s, the clamp triangles lost volume
+  (J 0.86 at 0.2 s, 0.27 at 0.30 s; J2 gives J within 0.5% of 1, p / K) and the run died
+  at 0.31 s (dt 1e-4; 0.375 s at dt 5e-5: a disc thrown out, exit 3). A split within the
+  bonds is impossible: keeping kn (the bulk) and lowering mu to f mu needs
+  ks' = f (kn + ks) - kn < 0 for any f < kn / (kn + ks), i.e. for every f < 1 at nu = 0.25
+  where Griffiths-Mustoe gives ks = 0 (and ks < 0 makes the disc rotations unstable); at
+  nu = 0.1 it would reach only f = 0.625. A floor on f would not be J2 either: the secant
+  modulus of a flowing J2 material does tend to sigma_y / (3 mu eps_eq).
+
+reduced-stiffness (default; the thesis's bonds plus the bulk they lose):
+    as above, and per triangle a volumetric term U_T = A0_T kbulk_T (ln J_T)^2 / 2 with
+    kbulk_T = (1 - f) K, f the mean of its nodes' factors (= the mean of its three bonds'
+    kn factors), K = lambda + 2 mu / 3 the 3D bulk modulus. For a uniform factor f this
+    gives exactly the J2 secant pair mu_s = f mu, lambda_s = K - 2 mu_s / 3 (plane strain:
+    in-plane bulk K + mu_s / 3; the derivation: the lattice gives f (lambda + mu) with
+    lambda = mu at nu = 1/4, the triangles (1 - f) K; tests/test_dem_plasticity.py checks
+    it on a lattice to 1e-3). The term is a many-body (area) force, the split that
+    state-based peridynamics makes for the same reason: a dilatation term with K and a
+    deviatoric term (Silling et al. 2007, J. Elasticity 88:151-184), plastic flow in the
+    deviatoric part only (Mitchell 2011, Sandia report SAND2011-3166). It costs one pass
+    over the triangles per step, and only this model compiles it in. Its energy
+    is elastic, its change at fixed positions is booked like the bonds'. It never adds
+    more than the bonds lost at the reference shape, but a triangle stretched into a
+    sliver stiffens it (A0 k |dA/dx|^2 / A^2 grows with the aspect ratio): s-beam-j2's
+    hinge stretches triangles 2.5x by 0.8 s, and at the thesis's dt 1e-4 (0.66 of the
+    assembled limit) that run blew up at 0.81 s; the scene uses dt 5e-5.
+    Measured (s-beam-j2, to 1 s): runs to the end, B uy rel L2 vs FEM J2 0.013.
 
 permanent-set (rest lengths that grow plastically):
     per triangle  small-strain J2 return map on E = (F^T F - I)/2 (rotation-free):
@@ -21,12 +57,23 @@ permanent-set (rest lengths that grow plastically):
                   q > sigma_Y + H alpha: dgamma = (q - sigma_Y - H alpha) / (3 mu + H),
                   eps_p += dgamma 3/2 s / q, alpha += dgamma (radial return, isotropic
                   linear hardening H, deviatoric: volume preserving)
-    per bond      eps_p of the bond = mean of its (one or two) triangles';
-                  L0 = L0_ref sqrt(1 + 2 n0 . eps_p . n0) (the bond's stretch under the
-                  plastic Green strain), beta0 = beta0_ref + t0 . eps_p . n0
-  so that the homogeneous plastic strain eps_p is the bonds' new stress-free state: the
-  lattice then carries sigma = C : (eps - eps_p) and keeps a permanent set on unloading.
-  The energy the rest-length change releases at fixed positions is the dissipation.
+    per bond      eps_p of the bond = mean of its (one or two) triangles'; its rest strain
+                  a = eps_p - lambda / (2 (lambda + mu)) tr2(eps_p) I (below);
+                  L0 = L0_ref sqrt(1 + 2 n0 . a . n0) (the bond's stretch under the
+                  plastic Green strain), beta0 = beta0_ref + t0 . a . n0
+  so that the bonds' new stress-free state carries J2's in-plane stress: the lattice
+  gives lambda tr2(E - a) I + 2 mu (E - a), J2 gives lambda tr2(E) I + 2 mu (E - eps_p)
+  (tr3 eps_p = 0, so the in-plane trace of eps_p, -eps_p_zz, is no volume change); equal
+  for the a above. With a = eps_p (the first version) the lattice lacked an in-plane
+  pressure lambda eps_p_zz, the clamp triangles lost area (J 0.76 at 0.5 s) and s-beam-j2
+  failed at 0.85 s (energy +12%); with a, 0.89 s at dt 1e-4 and the whole second at the
+  scene's dt 5e-5 (B uy rel L2 vs FEM J2 0.012). The lattice keeps a permanent set on
+  unloading. The energy the rest-length change releases at fixed positions is the
+  dissipation. Known limit: a deviatoric Green strain is isochoric to first order only
+  (diag(e, -e) has det sqrt(1 - 4 e^2)); the same return map on the Lagrangian log
+  strain ln(F^T F) / 2 (exactly isochoric) was tried and failed earlier on s-beam-j2
+  (0.56 s: the hinge moved to the first ring's outer fibre and the energy grew), so it is
+  not used.
 """
 from __future__ import annotations
 
