@@ -335,8 +335,9 @@ def test_clamped_beam_permanent_set(tmp_path, cli_module):
     points within 3% of the static sag; permanent-set return beyond 5% of the trough (a set);
     reduced-stiffness return within 5% (a secant model has no set: the thesis's criticism).
     Measured (mm): elastic trough -25.39, return +0.15, 2nd trough -25.20 (mean of turning
-    points -12.57, static -12.50); reduced-stiffness -25.55, +0.07, -25.23 (period +4%);
-    permanent-set -25.58, -2.87, -25.42 (a set of 2.9 mm, 11% of the trough).
+    points -12.57, static -12.50); reduced-stiffness (with its bulk term) -25.52, +0.08,
+    -25.20; permanent-set -25.56, -2.65, -25.40 (a set of 2.7 mm, 10% of the trough; 2.87
+    before its rest strain carried the in-plane pressure, dem.plasticity).
     """
     from compare.runners.dem_continuum import static_response
 
@@ -372,11 +373,11 @@ def test_s_beam_permanent_set_survives_the_clamp_hinge(tmp_path, cli_module):
     triangle inverted (J = -0.5 at 0.275 s, measured). Fixed in dem.plasticity.
     Asserted: the run completes; the free end B sags more than the elastic beam's (the
     clamp yields: a hinge), and both sag (uy < 0).
-    Open (reported): past ~0.8 s the fixed model still fails (energy +12% at 0.85 s; the
-    clamp triangles keep losing area, J 0.76 at 0.5 s, which J2 cannot: the lattice's
-    in-plane rest state ignores eps_p_zz); the reduced-stiffness model collapses at the
-    clamp at 0.31 s (it scales the bulk stiffness with the yield factor, down to 0.003,
-    and J -> 0): an inherent defect of the thesis's secant model, not fixed here.
+    Later (dem.plasticity): past ~0.8 s this model still failed (energy +12% at 0.85 s;
+    the clamp triangles lost area, J 0.76 at 0.5 s: the lattice's in-plane rest state
+    ignored eps_p_zz), and reduced-stiffness collapsed at 0.31 s (bonds scaled by the
+    factor lose the bulk with the shear). Both are fixed; the full 1 s runs against the
+    FEM J2 history are in tests/test_dem_plasticity_scenes.py.
     """
     sag = {}
     for model in ("none", "permanent-set"):
