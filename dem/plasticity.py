@@ -287,6 +287,27 @@ def reduced_stiffness_stress(stress, tri_factor) -> np.ndarray:
     return np.asarray(stress) * np.asarray(tri_factor)[:, None]
 
 
+def reduced_stiffness_stress_at(mesh: VirtualMesh, position, stress, E: float, nu: float, yield_stress: float,
+                                hardening: float = 0.0, bulk: bool = True) -> np.ndarray:
+    """(T, 4) stress (xx, yy, xy, zz; Pa) of the reduced-stiffness models at `position`,
+    from the elastic recovered stress `stress` (T, 4) there: f_T from secant_factor (a
+    function of the current strain, so it needs no history). bulk=False: the thesis,
+    sigma f_T; bulk=True: f_T sigma + (1 - f_T) K ln J / J I (the triangle term's
+    pressure: the bulk the scaled bonds lost, module docstring)."""
+    mu, lam = lame(E, nu)
+    sig = np.asarray(stress, dtype=np.float64)
+    sx, sy, sxy, sz = sig.T
+    q = np.sqrt(0.5 * ((sx - sy) ** 2 + (sy - sz) ** 2 + (sz - sx) ** 2) + 3.0 * sxy ** 2)
+    f = np.array([secant_factor(float(v), mu, float(yield_stress), float(hardening)) for v in q])
+    out = sig * f[:, None]
+    if bulk:
+        F = _F_all(np.ascontiguousarray(position, dtype=np.float64), mesh.triangles, mesh.Dm_inv)
+        J = F[:, 0] * F[:, 3] - F[:, 1] * F[:, 2]
+        p = (1.0 - f) * (lam + 2.0 * mu / 3.0) * np.log(np.maximum(J, 1e-300)) / J
+        out[:, [0, 1, 3]] += p[:, None]
+    return out
+
+
 @njit(cache=True)
 def _F_all_kernel(pos, tri, Dm_inv, out):
     for t in range(tri.shape[0]):

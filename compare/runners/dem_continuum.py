@@ -294,6 +294,7 @@ class ContinuumPost:
     def write(self, w, res):
         import dem
         import dem.stress as stz
+        from dem.plasticity import reduced_stiffness_stress_at
 
         m = self.scene.material
         model = "hencky" if self.scene.dem.stress_model == "hencky" else "neo-hookean"
@@ -310,6 +311,10 @@ class ContinuumPost:
         keep = []
         for k, s in enumerate(snaps):
             sig = stz.recover_stress(self.mesh, s.position, m.E, m.nu, model)
+            if self.part.plasticity.startswith("reduced-stiffness"):
+                # the models' own stress (a function of the current strain: no history needed)
+                sig = reduced_stiffness_stress_at(self.mesh, s.position, sig, m.E, m.nu, m.yield_stress,
+                                                  m.hardening, bulk=self.part.plasticity == "reduced-stiffness")
             if P:
                 u = stz.interpolate_displacement(self.mesh, s.position, self.points, location=loc)
                 st = stz.interpolate_stress(self.mesh, sig, self.points, location=loc)
