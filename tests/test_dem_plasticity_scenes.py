@@ -57,7 +57,10 @@ def test_s_beam_j2_follows_the_fem_collapse(tmp_path, cli_module, model):
     moment capacity and the beam's mass (both represented to about 1-2%: the lattice fit
     of the 0.2 m thickness, 7-8 rows, and the secant/explicit return map of the models);
     the hinge localises over fewer rows in the lattice than over the coarse FEM mesh,
-    which shifts B's horizontal path (ux rel L2 0.16-0.28, not asserted). An elastic beam
+    which shifts B's horizontal path (ux rel L2 0.16-0.28, not asserted). Not asserted
+    either: permanent-set's hinge triangles fold from ~0.75 s (42 of 3010 inverted at 1 s:
+    its Green-strain return map is isochoric to first order only; docs/plasticity.md),
+    while reduced-stiffness keeps J in 0.90-1.11. An elastic beam
     (B swinging by ~0.2 m) or a model that stops early fails this by an order of magnitude.
     """
     run = tmp_path / model
