@@ -67,7 +67,8 @@ permanent-set (rest lengths that grow plastically):
   for the a above. With a = eps_p (the first version) the lattice lacked an in-plane
   pressure lambda eps_p_zz, the clamp triangles lost area (J 0.76 at 0.5 s) and s-beam-j2
   failed at 0.85 s (energy +12%); with a, 0.89 s at dt 1e-4 and the whole second at the
-  scene's dt 5e-5 (B uy rel L2 vs FEM J2 0.012). The lattice keeps a permanent set on
+  scene's dt 5e-5 (B uy rel L2 vs FEM J2 0.012; but its hinge triangles fold from ~0.75 s,
+  42 of 3010 inverted at 1 s, see the known limit below). The lattice keeps a permanent set on
   unloading. The energy the rest-length change releases at fixed positions is the
   dissipation. Known limit: a deviatoric Green strain is isochoric to first order only
   (diag(e, -e) has det sqrt(1 - 4 e^2)); the same return map on the Lagrangian log
