@@ -1,18 +1,54 @@
 """Plasticity of the bonded lattice (thesis 5.4), updated every k steps on the virtual mesh.
 
-Both models work on the virtual triangles of dem.stress (reference centres, one Gauss
+The models work on the virtual triangles of dem.stress (reference centres, one Gauss
 point each) and change the bonds; they are jitted kernels called from the bond part
-every `every` steps (dem.bonds.make_bond_part).
+every `every` steps (dem.bonded.make_bond_part).
 
-reduced-stiffness (the thesis's model, 5.13-5.14):
-    per triangle  f_T = min(1, sigma_Y / sigma_eff), sigma_eff the von Mises stress of
-                  the neo-Hookean stress (5.11-5.12) at the current positions
+reduced-stiffness-thesis (the thesis's model as written, 5.13-5.14):
+    per triangle  f_T = secant_factor(sigma_eff) = sigma_Y / sigma_eff (<= 1; with linear
+                  hardening H the deformation-theory value, see secant_factor),
+                  sigma_eff the von Mises stress of the neo-Hookean stress (5.11-5.12)
     per disc      f_i = mean of f_T over its triangles (1 if it has none)
     per bond      kn_ij = kn (f_i + f_j) / 2
-  The recovered stress is scaled to the yield surface, sigma f_T. This is a secant
-  (path-independent) model: unloading restores the stiffness and there is no permanent
-  set; the change of stored energy when kn changes at fixed positions,
+  A secant (path-independent) model: unloading restores the stiffness and there is no
+  permanent set; the change of stored energy when kn changes at fixed positions,
   (kn_old - kn_new) u^2 / 2, is booked as "dissipated" and can be negative on unloading.
+
+  Why it cannot carry a plastic hinge (measured on s-beam-j2, which collapses in FEM J2:
+  its clamp hinge reaches eps_p 1.4 at probe A by 1 s). The factor is the right secant
+  modulus for the DEVIATORIC response (mu_s / mu for J2 under the triangle's current
+  strain: sigma_y / (3 mu eps_eq) for perfect plasticity, small but never 0), but it
+  scales whole bonds. For a hexagonal lattice of frame bonds (dem.bonds)
+      lambda = sqrt(3)/4 (kn - ks),  mu = sqrt(3)/4 (kn + ks)  ->  lambda + mu = sqrt(3)/2 kn,
+  so the in-plane bulk modulus depends on kn only: scaling kn by f scales the bulk by f
+  too, while J2 flow is isochoric and keeps the bulk K = lambda + 2 mu / 3. Measured: at
+  the clamp f fell to 0.02 by 0.2 s and 0.002 by 0.3 s, the clamp triangles lost volume
+  (J 0.86 at 0.2 s, 0.27 at 0.30 s; J2 gives J within 0.5% of 1, p / K) and the run died
+  at 0.31 s (dt 1e-4; 0.375 s at dt 5e-5: a disc thrown out, exit 3). A split within the
+  bonds is impossible: keeping kn (the bulk) and lowering mu to f mu needs
+  ks' = f (kn + ks) - kn < 0 for any f < kn / (kn + ks), i.e. for every f < 1 at nu = 0.25
+  where Griffiths-Mustoe gives ks = 0 (and ks < 0 makes the disc rotations unstable); at
+  nu = 0.1 it would reach only f = 0.625. A floor on f would not be J2 either: the secant
+  modulus of a flowing J2 material does tend to sigma_y / (3 mu eps_eq).
+
+reduced-stiffness (default; the thesis's bonds plus the bulk they lose):
+    as above, and per triangle a volumetric term U_T = A0_T kbulk_T (ln J_T)^2 / 2 with
+    kbulk_T = (1 - f) K, f the mean of its nodes' factors (= the mean of its three bonds'
+    kn factors), K = lambda + 2 mu / 3 the 3D bulk modulus. For a uniform factor f this
+    gives exactly the J2 secant pair mu_s = f mu, lambda_s = K - 2 mu_s / 3 (plane strain:
+    in-plane bulk K + mu_s / 3; the derivation: the lattice gives f (lambda + mu) with
+    lambda = mu at nu = 1/4, the triangles (1 - f) K; tests/test_dem_plasticity.py checks
+    it on a lattice to 1e-3). The term is a many-body (area) force, the split that
+    state-based peridynamics makes for the same reason: a dilatation term with K and a
+    deviatoric term (Silling et al. 2007, J. Elasticity 88:151-184), plastic flow in the
+    deviatoric part only (Mitchell 2011, Sandia report SAND2011-3166). It costs one pass
+    over the triangles per step, and only this model compiles it in. Its energy
+    is elastic, its change at fixed positions is booked like the bonds'. It never adds
+    more than the bonds lost at the reference shape, but a triangle stretched into a
+    sliver stiffens it (A0 k |dA/dx|^2 / A^2 grows with the aspect ratio): s-beam-j2's
+    hinge stretches triangles 2.5x by 0.8 s, and at the thesis's dt 1e-4 (0.66 of the
+    assembled limit) that run blew up at 0.81 s; the scene uses dt 5e-5.
+    Measured (s-beam-j2, to 1 s): runs to the end, B uy rel L2 vs FEM J2 0.013.
 
 permanent-set (rest lengths that grow plastically):
     per triangle  small-strain J2 return map on E = (F^T F - I)/2 (rotation-free):
@@ -21,12 +57,24 @@ permanent-set (rest lengths that grow plastically):
                   q > sigma_Y + H alpha: dgamma = (q - sigma_Y - H alpha) / (3 mu + H),
                   eps_p += dgamma 3/2 s / q, alpha += dgamma (radial return, isotropic
                   linear hardening H, deviatoric: volume preserving)
-    per bond      eps_p of the bond = mean of its (one or two) triangles';
-                  L0 = L0_ref sqrt(1 + 2 n0 . eps_p . n0) (the bond's stretch under the
-                  plastic Green strain), beta0 = beta0_ref + t0 . eps_p . n0
-  so that the homogeneous plastic strain eps_p is the bonds' new stress-free state: the
-  lattice then carries sigma = C : (eps - eps_p) and keeps a permanent set on unloading.
-  The energy the rest-length change releases at fixed positions is the dissipation.
+    per bond      eps_p of the bond = mean of its (one or two) triangles'; its rest strain
+                  a = eps_p - lambda / (2 (lambda + mu)) tr2(eps_p) I (below);
+                  L0 = L0_ref sqrt(1 + 2 n0 . a . n0) (the bond's stretch under the
+                  plastic Green strain), beta0 = beta0_ref + t0 . a . n0
+  so that the bonds' new stress-free state carries J2's in-plane stress: the lattice
+  gives lambda tr2(E - a) I + 2 mu (E - a), J2 gives lambda tr2(E) I + 2 mu (E - eps_p)
+  (tr3 eps_p = 0, so the in-plane trace of eps_p, -eps_p_zz, is no volume change); equal
+  for the a above. With a = eps_p (the first version) the lattice lacked an in-plane
+  pressure lambda eps_p_zz, the clamp triangles lost area (J 0.76 at 0.5 s) and s-beam-j2
+  failed at 0.85 s (energy +12%); with a, 0.89 s at dt 1e-4 and the whole second at the
+  scene's dt 5e-5 (B uy rel L2 vs FEM J2 0.012; but its hinge triangles fold from ~0.75 s,
+  42 of 3010 inverted at 1 s, see the known limit below). The lattice keeps a permanent set on
+  unloading. The energy the rest-length change releases at fixed positions is the
+  dissipation. Known limit: a deviatoric Green strain is isochoric to first order only
+  (diag(e, -e) has det sqrt(1 - 4 e^2)); the same return map on the Lagrangian log
+  strain ln(F^T F) / 2 (exactly isochoric) was tried and failed earlier on s-beam-j2
+  (0.56 s: the hinge moved to the first ring's outer fibre and the energy grew), so it is
+  not used.
 """
 from __future__ import annotations
 
@@ -39,14 +87,32 @@ from .bonds import frame_bond
 from .errors import DemInputError
 from .stress import VirtualMesh, lame, neo_hookean_cauchy, triangle_F, von_mises
 
-PLASTICITY_MODELS = ("none", "reduced-stiffness", "permanent-set")
+PLASTICITY_MODELS = ("none", "reduced-stiffness", "reduced-stiffness-thesis", "permanent-set")
 
 
 @njit(cache=True)
-def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, bi, bj, L0, beta0, kn, kb, kfac,
-                             node_sum, node_cnt, tri_factor):
-    """Thesis 5.13-5.14: recompute kfac (M,) in place; returns the stored-energy change
-    booked as dissipation (J/m). tri_factor (T,) receives f_T."""
+def secant_factor(q, mu, sigma_y, hardening):
+    """J2 secant factor mu_s / mu (<= 1) for a trial von Mises stress q = 3 mu eps_eq (Pa):
+    Hencky's deformation theory with linear isotropic hardening H,
+    q_s = (sigma_y + H eps_eq) / (1 + H / (3 mu)) on the yield branch; for H = 0 this is
+    the thesis's sigma_Y / sigma_eff, which tends to sigma_y / (3 mu eps_eq), never to 0
+    at a finite strain."""
+    if q <= sigma_y:
+        return 1.0
+    eps_eq = q / (3.0 * mu)
+    qs = (sigma_y + hardening * eps_eq) / (1.0 + hardening / (3.0 * mu))
+    return min(1.0, qs / q)
+
+
+@njit(cache=True)
+def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, hardening, bi, bj, L0, beta0, kn, kb,
+                             kfac, node_sum, node_cnt, tri_factor, area0, kbulk, bulk):
+    """Thesis 5.13-5.14 with the bulk kept: recompute kfac (M,) and kbulk (T,) in place.
+
+    tri_factor (T,) receives f_T; kbulk_T = (1 - f) bulk, f the mean of the triangle's node
+    factors (= the mean of its three bonds' kfac), bulk = K (Pa) the 3D bulk modulus.
+    area0 (T,) m^2 reference areas. Returns the stored-energy change at fixed positions
+    (bonds and triangles), booked as dissipation (J/m)."""
     n = pos.shape[0]
     for i in range(n):
         node_sum[i] = 0.0
@@ -54,8 +120,7 @@ def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, bi, bj, L0
     for t in range(tri.shape[0]):
         F11, F12, F21, F22 = triangle_F(pos, tri, Dm_inv, t)
         sxx, syy, sxy, szz = neo_hookean_cauchy(F11, F12, F21, F22, mu, lam)
-        q = von_mises(sxx, syy, sxy, szz)
-        f = 1.0 if q <= sigma_y else sigma_y / q
+        f = secant_factor(von_mises(sxx, syy, sxy, szz), mu, sigma_y, hardening)
         tri_factor[t] = f
         for c in range(3):
             node_sum[tri[t, c]] += f
@@ -73,7 +138,53 @@ def update_reduced_stiffness(pos, rot, tri, Dm_inv, mu, lam, sigma_y, bi, bj, L0
             u = math.sqrt(dx * dx + dy * dy) - L0[b]
             diss += 0.5 * kn[b] * (kfac[b] - new) * u * u
             kfac[b] = new
+    if bulk > 0.0:
+        for t in range(tri.shape[0]):
+            f = 0.0
+            for c in range(3):
+                f += node_sum[tri[t, c]] / node_cnt[tri[t, c]]
+            new = (1.0 - f / 3.0) * bulk
+            if new != kbulk[t]:
+                lj = math.log(max(_jacobian(pos, tri, area0, t), 1e-300))
+                diss += 0.5 * area0[t] * (kbulk[t] - new) * lj * lj
+                kbulk[t] = new
     return diss
+
+
+@njit(cache=True)
+def _jacobian(pos, tri, area0, t):
+    a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+    A = 0.5 * ((pos[b, 0] - pos[a, 0]) * (pos[c, 1] - pos[a, 1]) - (pos[c, 0] - pos[a, 0]) * (pos[b, 1] - pos[a, 1]))
+    return A / area0[t]
+
+
+@njit(cache=True, fastmath={"contract", "arcp", "nsz"}, error_model="numpy")
+def triangle_bulk_forces(pos, tri, area0, kbulk, force):
+    """The bulk the reduced bonds lost, given back per triangle: ADD the forces (N, 2) N of
+    U_T = A0_T kbulk_T (ln J_T)^2 / 2 (J_T = A_T / A0_T, triangles counter-clockwise).
+    Returns the energy (J/m). J_T <= 0 (an inverted triangle) gives NaN: the stepper's
+    non-finite check stops the run (exit 3)."""
+    energy = 0.0
+    for t in range(tri.shape[0]):
+        k = kbulk[t]
+        if k == 0.0:
+            continue
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        xa, ya = pos[a, 0], pos[a, 1]
+        xb, yb = pos[b, 0], pos[b, 1]
+        xc, yc = pos[c, 0], pos[c, 1]
+        A = 0.5 * ((xb - xa) * (yc - ya) - (xc - xa) * (yb - ya))
+        J = A / area0[t]
+        lj = math.log(J) if J > 0.0 else math.nan
+        g = 0.5 * k * lj / J          # dU/dA / 2 (dA/dx carries the 1/2)
+        force[a, 0] -= g * (yb - yc)
+        force[a, 1] -= g * (xc - xb)
+        force[b, 0] -= g * (yc - ya)
+        force[b, 1] -= g * (xa - xc)
+        force[c, 0] -= g * (ya - yb)
+        force[c, 1] -= g * (xb - xa)
+        energy += 0.5 * area0[t] * k * lj * lj
+    return energy
 
 
 @njit(cache=True)
@@ -108,6 +219,7 @@ def update_permanent_set(pos, rot, tri, Dm_inv, mu, lam, sigma_y, hardening, eps
             eps_p[t, 2] += c * sxy
             eps_p[t, 3] += c * szz
             alpha[t] += dg
+    vol_shift = lam / (2.0 * (lam + mu))
     diss = 0.0
     for b in range(bi.shape[0]):
         pxx = 0.0
@@ -126,6 +238,12 @@ def update_permanent_set(pos, rot, tri, Dm_inv, mu, lam, sigma_y, hardening, eps
         pxx /= cnt
         pyy /= cnt
         pxy /= cnt
+        # the bonds' rest strain a: the in-plane lattice stress lambda tr(E - a) + 2 mu (E - a)
+        # must equal J2's lambda tr(E) + 2 mu (E - eps_p) (tr eps_p = 0 in 3D, so the in-plane
+        # trace of eps_p, = -eps_p_zz, is no volume change): a = eps_p - shift I
+        shift = vol_shift * (pxx + pyy)
+        pxx -= shift
+        pyy -= shift
         c = math.cos(ref_angle[b])
         s_ = math.sin(ref_angle[b])
         enn = c * c * pxx + 2 * c * s_ * pxy + s_ * s_ * pyy
@@ -168,6 +286,27 @@ def plastic_stress(mesh: VirtualMesh, position, E: float, nu: float, eps_p) -> n
 def reduced_stiffness_stress(stress, tri_factor) -> np.ndarray:
     """The thesis's recovered stress scaled to the yield surface: sigma f_T (T, 4) Pa."""
     return np.asarray(stress) * np.asarray(tri_factor)[:, None]
+
+
+def reduced_stiffness_stress_at(mesh: VirtualMesh, position, stress, E: float, nu: float, yield_stress: float,
+                                hardening: float = 0.0, bulk: bool = True) -> np.ndarray:
+    """(T, 4) stress (xx, yy, xy, zz; Pa) of the reduced-stiffness models at `position`,
+    from the elastic recovered stress `stress` (T, 4) there: f_T from secant_factor (a
+    function of the current strain, so it needs no history). bulk=False: the thesis,
+    sigma f_T; bulk=True: f_T sigma + (1 - f_T) K ln J / J I (the triangle term's
+    pressure: the bulk the scaled bonds lost, module docstring)."""
+    mu, lam = lame(E, nu)
+    sig = np.asarray(stress, dtype=np.float64)
+    sx, sy, sxy, sz = sig.T
+    q = np.sqrt(0.5 * ((sx - sy) ** 2 + (sy - sz) ** 2 + (sz - sx) ** 2) + 3.0 * sxy ** 2)
+    f = np.array([secant_factor(float(v), mu, float(yield_stress), float(hardening)) for v in q])
+    out = sig * f[:, None]
+    if bulk:
+        F = _F_all(np.ascontiguousarray(position, dtype=np.float64), mesh.triangles, mesh.Dm_inv)
+        J = F[:, 0] * F[:, 3] - F[:, 1] * F[:, 2]
+        p = (1.0 - f) * (lam + 2.0 * mu / 3.0) * np.log(np.maximum(J, 1e-300)) / J
+        out[:, [0, 1, 3]] += p[:, None]
+    return out
 
 
 @njit(cache=True)
