@@ -236,6 +236,9 @@ class DemSettings:
     fill: str = _field("lattice", check=choices("lattice", "random"),
                        doc="granular: how `count` discs are placed in a region (dense lattice bottom-up, or random)")
     regions: tuple[StiffRegion, ...] = _field((), doc="bonded bodies of two materials (StiffRegion)")
+    self_contact: bool = _field(True, doc="bonded bodies: disc contact between discs not joined by an intact bond "
+                                          "(folding, closed cracks); false reproduces runs without it")
+    contact_friction: float = _field(0.0, check=nonnegative, doc="bonded bodies: Coulomb friction of that contact")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -22,6 +22,19 @@ Kernel data (the tuple passed by the stepper, modified in place):
   35 rest_cos, 36 rest_sin (M,): the rest direction (cos, sin) of beta0 the kernels use,
   37 (M,) rad: the beta0 they were computed from (refreshed after permanent-set updates)
 Remapped by the stepper on re-ordering: index fields (0, 1, 20); per-particle fields (31, 32).
+
+Contact inside the body (`contact_exclusion`, `self_contact_factor`, `unjoined_gap`): the
+stepper's disc contact acts between every pair of discs that is NOT joined by an intact
+bond. An intact bonded pair is carried by its bond alone: the bond is a full spring in
+compression as in tension (axial kn, plus shear and bending), so the continuum's
+compressive stiffness is already the calibrated one; a contact spring on top would
+stiffen the lattice in compression only (a bilinear, anisotropic material) and push apart
+the pairs the lattice fit left slightly overlapping. "Compression beyond contact" thus
+engages contact where it is physical: between discs that were not neighbours (a body
+folding onto itself, a crack face pressed onto discs that were never its partners) and
+between the two discs of a broken bond, an ordinary contact pair from the step after
+rupture on (the exclusion is released by the bond's `broken` flag, the same array; the
+bond kernel is then built with broken_contact=False so the pair is not pushed twice).
 Bonds keep their slots (the order of `bonds`) for the whole run; after a re-ordering the
 parallel kernel rebuilds its layout (its first step defers the stale bonds to a serial pass).
 """
@@ -37,7 +50,7 @@ from .bonds import Bonds, make_bond_step, make_layout, rest_directions
 from .errors import DemInputError
 from .fracture import CRACK_AREA_FACTOR, bond_crack_area, check_softening, softening_openings
 from .plasticity import check_plasticity, update_permanent_set, update_reduced_stiffness
-from .state import ForcePart
+from .state import ContactExclusion, ForcePart
 from .stress import VirtualMesh, lame
 
 FRACTURE_MODELS = ("none", "softening")
@@ -103,7 +116,7 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
                    every: int = 10, fracture: str = "none", tensile_strength: float = 0.0,
                    fracture_energy: float = 0.0, shear_strength: float = 0.0, shear_friction: float = 0.0,
                    crack_area_factor: float = CRACK_AREA_FACTOR, threads: int = 1,
-                   max_stiffness: float = 0.0) -> BondedPart:
+                   max_stiffness: float = 0.0, broken_contact: bool = True) -> BondedPart:
     """Compose the bond part.
 
     bonds: dem.bonds.Bonds; n: number of discs. mesh: the virtual mesh (dem.stress), needed
@@ -113,7 +126,9 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
     crack_area_factor kappa (dem.fracture). threads > 1: the parallel kernel, its work
     split into that many disc ranges. max_stiffness (N/m): for ForcePart.max_stiffness (see
     dem.lattice.max_stiffness_equivalent). Bonds that all have ks = 0 compile a kernel
-    without the bending terms.
+    without the bending terms. broken_contact: broken bonds keep their own compression-only
+    spring (for System(contacts=False)); pass False when the system's disc contact handles
+    broken pairs (`contact_exclusion(part)` releases them), else they would be pushed twice.
     """
     check_plasticity(plasticity, yield_stress, hardening)
     if fracture not in FRACTURE_MODELS:
@@ -160,7 +175,7 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
             np.zeros((T, 4)), f8(T), bonds.rest_length.copy(), bonds.rest_angle.copy(), f8(n), f8(n),
             np.ones(T), every, np.cos(beta0), np.sin(beta0), beta0.copy())
     bending = bool(M) and bool(np.any(bonds.kb > 0))
-    kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending)
+    kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending, bool(broken_contact))
     part = ForcePart(kernel=kernel, data=data, particle_index_fields=(0, 1, 20),
                      particle_data_fields=(31, 32), max_stiffness=float(max_stiffness),
                      name=f"bonds[{plasticity},{fracture}]")
@@ -171,11 +186,11 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
 _KERNELS = {}
 
 
-def _make_kernel(plasticity, fracture, parallel, bending):
-    key = (plasticity, fracture, parallel, bending)
+def _make_kernel(plasticity, fracture, parallel, bending, broken_contact=True):
+    key = (plasticity, fracture, parallel, bending, broken_contact and fracture)
     if key in _KERNELS:
         return _KERNELS[key]
-    step = make_bond_step(fracture, plasticity == "reduced-stiffness", parallel, bending)
+    step = make_bond_step(fracture, plasticity == "reduced-stiffness", parallel, bending, broken_contact)
     PL = {"none": 0, "reduced-stiffness": 1, "permanent-set": 2}[plasticity]
 
     @njit
@@ -200,3 +215,86 @@ def _make_kernel(plasticity, fracture, parallel, bending):
 
     _KERNELS[key] = kernel
     return kernel
+
+
+# ----------------------------------------------------------------------------- self contact
+def contact_exclusion(part: BondedPart) -> ContactExclusion:
+    """The intact bonds of `part` as a dem.state.ContactExclusion (module docstring): excluded
+    for good without fracture, released by the part's own `broken` flags with it."""
+    pairs = np.column_stack([part.data[0], part.data[1]])
+    return ContactExclusion.of_bonds(pairs, part.data[14] if part.fracture != "none" else None)
+
+
+def contact_slots(pairs, radius) -> np.ndarray:
+    """(N,) how many more discs can touch each disc than its bonds already hold: the kissing
+    number of disc i among discs of the smallest radius r, floor(pi / asin(r / (R_i + r)))
+    (6 for equal discs), minus its bond count, at least 0."""
+    R = np.asarray(radius, dtype=np.float64)
+    r = float(R.min())
+    kiss = np.floor(np.pi / np.arcsin(r / (R + r)) + 1e-9)
+    nb = np.bincount(np.asarray(pairs, dtype=np.int64).ravel(), minlength=R.size)
+    return np.maximum(kiss - nb, 0.0)
+
+
+def self_contact_factor(K, mass, inertia, fixed, pairs, radius, kn_contact, kt_contact) -> float:
+    """Factor (>= 1) on the lattice's max_stiffness that covers the contact springs.
+
+    Gershgorin bound of M^-1/2 (K_bonds + K_contacts) M^-1/2 over the free dofs, with K_bonds
+    the assembled lattice and every disc given `contact_slots` contacts in the worst
+    orientation, divided by the bound of K_bonds alone. Per contact (kn, kt, partner mass
+    >= m_min, I = m R^2 / 2) a translational row gains at most ((1 + sqrt 2) kn +
+    (1 + 3 sqrt 2) kt) / sqrt(m_i m_min), a rotational row 8 kt / sqrt(m_i m_min).
+    kn_contact, kt_contact: scalars or (N,) (the largest pair value of each disc), N/m.
+    The ratio scales the exact (Lanczos) estimate of the lattice; it is 1 when the
+    contacts cannot raise the bound's largest row (the interior's)."""
+    from .lattice import active_dofs, mass_vector
+
+    n = len(mass)
+    act = active_dofs(K, fixed)
+    if act.size == 0:
+        return 1.0
+    # contacts can stiffen dofs the bonds leave without stiffness (rotations of ks = 0)
+    free = np.flatnonzero(~np.asarray(fixed, dtype=bool).reshape(-1)) if fixed is not None else np.arange(3 * n)
+    m = mass_vector(mass, inertia)
+    s = np.zeros(3 * n)
+    s[free] = 1.0 / np.sqrt(m[free])
+    absK = abs(K).tocsr()
+    rows = (absK @ s) * s
+    g_b = float(rows[act].max())
+    if not g_b > 0:
+        return 1.0
+    m_min = float(np.asarray(mass)[np.unique(act // 3)].min())
+    slots = contact_slots(pairs, radius)
+    kn_c = np.broadcast_to(np.asarray(kn_contact, dtype=np.float64), (n,))
+    kt_c = np.broadcast_to(np.asarray(kt_contact, dtype=np.float64), (n,))
+    scale = slots / np.sqrt(np.asarray(mass) * m_min)
+    extra = np.zeros(3 * n)
+    extra[0::3] = scale * ((1 + math.sqrt(2)) * kn_c + (1 + 3 * math.sqrt(2)) * kt_c)
+    extra[1::3] = extra[0::3]
+    extra[2::3] = scale * 8.0 * kt_c
+    return max(1.0, float((rows + extra)[free].max()) / g_b)
+
+
+def unjoined_gap(position, radius, pairs, joined) -> tuple[float, int, int]:
+    """Smallest gap between discs not joined by an intact bond, in units of the pair's
+    mean radius: min (|x_j - x_i| - R_i - R_j) / ((R_i + R_j) / 2) over the pairs within
+    reach (negative = overlap), and the pair (i, j); (inf, -1, -1) if none is within
+    R_i + R_j + 2 R_max. pairs (M, 2) bonds, joined (M,) bool: bonds intact at this time."""
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(position, dtype=np.float64)
+    R = np.asarray(radius, dtype=np.float64)
+    cand = cKDTree(x).query_pairs(4.0 * float(R.max()), output_type="ndarray")
+    if cand.size == 0:
+        return math.inf, -1, -1
+    cand = np.sort(cand.astype(np.int64), axis=1)
+    p = np.sort(np.asarray(pairs, dtype=np.int64)[np.asarray(joined, bool)], axis=1)
+    n = x.shape[0]
+    keep = ~np.isin(cand[:, 0] * n + cand[:, 1], p[:, 0] * n + p[:, 1])
+    cand = cand[keep]
+    if cand.size == 0:
+        return math.inf, -1, -1
+    rs = R[cand[:, 0]] + R[cand[:, 1]]
+    gap = (np.hypot(*(x[cand[:, 1]] - x[cand[:, 0]]).T) - rs) / (0.5 * rs)
+    k = int(np.argmin(gap))
+    return float(gap[k]), int(cand[k, 0]), int(cand[k, 1])

@@ -467,7 +467,8 @@ def build_layout(bi, bj, n, lay):
 
 
 # ----------------------------------------------------------------------------- composed step
-def make_bond_step(fracture: bool, scaled: bool, parallel: bool, bending: bool = True):
+def make_bond_step(fracture: bool, scaled: bool, parallel: bool, bending: bool = True,
+                   broken_contact: bool = True):
     """Compose the per-step bond kernel for one combination of sub-models.
 
     step(pos, rot, t, bi, bj, L0, rest_cos, rest_sin, kn, kb, kfac, width, u0, uf, shear_c,
@@ -477,9 +478,11 @@ def make_bond_step(fracture: bool, scaled: bool, parallel: bool, bending: bool =
     scaled: kn multiplied by kfac (reduced-stiffness plasticity); bending: False when every
     bond has kb = 0 (no angle is computed at all); parallel: the range-split kernel (layout
     from make_layout; unused by the serial kernel). Without fracture or scaling those arrays
-    are never read and their code is not compiled in.
+    are never read and their code is not compiled in. broken_contact: a broken bond keeps
+    a compression-only spring kn (R_i + R_j - L) of its own; False when the stepper's disc
+    contact takes over broken pairs (System.exclusion releases them), so it is not counted twice.
     """
-    FRACT, SCALED, BEND = bool(fracture), bool(scaled), bool(bending)
+    FRACT, SCALED, BEND, BCON = bool(fracture), bool(scaled), bool(bending), bool(broken_contact)
 
     @njit(fastmath=FASTMATH, error_model="numpy")
     def elastic(pos, rot, i, j, L0, ca, sa, k, kb):
@@ -501,6 +504,8 @@ def make_bond_step(fracture: bool, scaled: bool, parallel: bool, bending: bool =
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
         if broken[b]:
+            if not BCON:
+                return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             # only contact remains: compression-only spring on the overlap
             L = math.sqrt(dx * dx + dy * dy)
             ov = width[b] - L
@@ -540,7 +545,7 @@ def make_bond_step(fracture: bool, scaled: bool, parallel: bool, bending: bool =
                 log_cause[b] = CAUSE_SHEAR
                 diss += e
                 ov = width[b] - L
-                if ov > 0.0:
+                if ov > 0.0 and BCON:
                     f = -k * ov / L
                     return f * dx, f * dy, 0.0, 0.0, 0.5 * k * ov * ov, diss
                 return 0.0, 0.0, 0.0, 0.0, 0.0, diss

@@ -248,11 +248,15 @@ def make_pair_law(normal, damping, tangential):
 
 # ----------------------------------------------------------------------------- kernels
 @lru_cache(maxsize=None)
-def make_contact_kernel(normal, damping, tangential, parallel, one_class=False):
+def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, releasable=False):
     """Disc-disc force kernel over a half Verlet list (CSR: start (N+1), nbr (M)).
 
     kernel(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
-           kn, kt, mu, pn, pt, dt, blocks, halo) -> (energy, damping_diss, friction_diss, contacts)
+           kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
+        -> (energy, damping_diss, friction_diss, contacts)
+    releasable: list entries with pflag[p] = f >= 0 are joined pairs (intact bonds that
+    may break, dem.neighbors.build_pairs_excluding) and are skipped while released[f] == 0;
+    without it pflag and released are not read (pairs excluded for good are not in the list).
     Adds to force and moment (which the caller zeroed). Serial: blocks and halo unused.
     Parallel: rows are split into blocks [blocks[b], blocks[b+1]); a block writes the
     forces of its own rows directly and those of partners beyond its last row into its
@@ -264,8 +268,9 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False):
     DAMP = damping != "none"
     HERTZ = normal == "hertz"
     ONE = bool(one_class)
+    REL = bool(releasable)
     _, XI, FD = history_width(damping, tangential)
-    TAG = f"contact:{normal},{damping},{tangential},{parallel},{one_class}"
+    TAG = f"contact:{normal},{damping},{tangential},{parallel},{one_class},{releasable}"
 
     @closure_njit(TAG, inline="always")
     def pair(i, j, p, pos, vel, omega, radius, mass, mat, kn, kt, mu, pn, pt, dt, hist):
@@ -335,17 +340,23 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False):
     if not parallel:
         @closure_njit(TAG, fastmath=False)
         def kernel(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
-                   kn, kt, mu, pn, pt, dt, blocks, halo):
+                   kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released):
             energy = 0.0
             ddis = 0.0
             fdis = 0.0
             ncon = 0
             n = pos.shape[0]
             for i in range(n):
+                if start[i] == start[i + 1]:
+                    continue          # most rows of a bonded body: no unjoined neighbour
                 fxi = 0.0
                 fyi = 0.0
                 mi = 0.0
                 for p in range(start[i], start[i + 1]):
+                    if REL:
+                        f = pflag[p]
+                        if f >= 0 and released[f] == 0:
+                            continue
                     j = nbr[p]
                     act, fx, fy, ft, e, dd, fr = pair(i, j, p, pos, vel, omega, radius, mass, mat,
                                                       kn, kt, mu, pn, pt, dt, hist)
@@ -375,7 +386,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False):
 
     @closure_njit(TAG, parallel=True, fastmath=False)
     def kernel_par(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
-                   kn, kt, mu, pn, pt, dt, blocks, halo):
+                   kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released):
         nb = blocks.shape[0] - 1
         acc = np.zeros((nb, 4))
         for b in prange(nb):
@@ -394,6 +405,10 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False):
                 fyi = 0.0
                 mi = 0.0
                 for p in range(start[i], start[i + 1]):
+                    if REL:
+                        f = pflag[p]
+                        if f >= 0 and released[f] == 0:
+                            continue
                     j = nbr[p]
                     act, fx, fy, ft, e, dd, fr = pair(i, j, p, pos, vel, omega, radius, mass, mat,
                                                       kn, kt, mu, pn, pt, dt, hist)

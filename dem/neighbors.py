@@ -11,6 +11,9 @@
 - History across rebuilds: the pair key i * N + j is increasing along the CSR list, so
   the old history is carried to the new list by one merge of two sorted key arrays
   (`merge_history`), O(M).
+- Exclusions (bonded bodies): `build_pairs_excluding` leaves out the pairs of
+  `exclusion_rows` (the intact bonds) and tags the ones that may be released later (a
+  bond that can break) with their flag index, checked by the contact kernel each step.
 - `spatial_order`: a permutation that sorts discs by cell (slow axis = the longer extent
   of the packing), as LAMMPS' atom sort, for memory locality; `remap_history` carries
   the history keys through such a permutation.
@@ -72,12 +75,66 @@ def build_pairs(pos, radius, skin, capacity=0):
     One sweep over the discs; `capacity` (e.g. the previous list length) sizes the
     buffer, which doubles if it runs out."""
     n = pos.shape[0]
+    none = np.zeros(n + 1, dtype=np.int64)
+    start, nbr, _ = build_pairs_excluding(pos, radius, skin, capacity, none, np.zeros(0, dtype=np.int64),
+                                          np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int8))
+    return start, nbr
+
+
+@njit(cache=True)
+def exclusion_rows(pairs, flag, n):
+    """The excluded pairs (E, 2) as rows by lower index: (xstart (N+1), partner (E), flag (E)),
+    each row sorted by partner. Rebuilt from `pairs` at every list build, so it follows the
+    stepper's re-ordering of the discs (which remaps `pairs`) at the cost of O(N + E)."""
+    E = pairs.shape[0]
+    xstart = np.zeros(n + 1, dtype=np.int64)
+    for e in range(E):
+        xstart[min(pairs[e, 0], pairs[e, 1]) + 1] += 1
+    for i in range(n):
+        xstart[i + 1] += xstart[i]
+    fill = xstart[:-1].copy()
+    part = np.empty(E, dtype=np.int64)
+    flg = np.empty(E, dtype=np.int64)
+    for e in range(E):
+        a = pairs[e, 0]
+        b = pairs[e, 1]
+        lo = min(a, b)
+        q = fill[lo]
+        part[q] = max(a, b)
+        flg[q] = flag[e]
+        fill[lo] += 1
+    for i in range(n):
+        for a in range(xstart[i] + 1, xstart[i + 1]):
+            v = part[a]
+            f = flg[a]
+            b = a - 1
+            while b >= xstart[i] and part[b] > v:
+                part[b + 1] = part[b]
+                flg[b + 1] = flg[b]
+                b -= 1
+            part[b + 1] = v
+            flg[b + 1] = f
+    return xstart, part, flg
+
+
+@njit(cache=True)
+def build_pairs_excluding(pos, radius, skin, capacity, xstart, xpart, xflag, released):
+    """Half Verlet list without the excluded pairs: (start (N+1), nbr (M) int32, pflag (M) int64).
+
+    Exclusion rows from `exclusion_rows`. A candidate pair (i, j) listed there with flag f:
+    f = -1 -> dropped (never in contact); released[f] == 1 -> an ordinary pair (pflag -1);
+    released[f] == 0 -> kept with pflag f, for the contact kernel to skip while the flag
+    stays 0 (so a bond that breaks between two list builds is a contact from the next
+    step on). Pairs not listed have pflag -1."""
+    n = pos.shape[0]
     start = np.zeros(n + 1, dtype=np.int64)
     if n == 0:
-        return start, np.empty(0, dtype=np.int32)
+        return start, np.empty(0, dtype=np.int32), np.empty(0, dtype=np.int64)
     cell = 2.0 * radius.max() + skin
     cell_of, cstart, members, nx, ny = bin_particles(pos, cell)
-    nbr = np.empty(max(capacity + capacity // 8, 4 * n) + 16, dtype=np.int32)
+    size = max(capacity + capacity // 8, 4 * n) + 16
+    nbr = np.empty(size, dtype=np.int32)
+    pflag = np.empty(size, dtype=np.int64)
     m = 0
     for i in range(n):
         c = cell_of[i]
@@ -86,6 +143,8 @@ def build_pairs(pos, radius, skin, capacity=0):
         xi = pos[i, 0]
         yi = pos[i, 1]
         ri = radius[i] + skin
+        x0 = xstart[i]
+        x1 = xstart[i + 1]
         row0 = m
         for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
             for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
@@ -98,22 +157,41 @@ def build_pairs(pos, radius, skin, capacity=0):
                     dy = pos[j, 1] - yi
                     lim = ri + radius[j]
                     if dx * dx + dy * dy < lim * lim:
+                        f = -1
+                        drop = False
+                        for a in range(x0, x1):
+                            if xpart[a] == j:
+                                f = xflag[a]
+                                if f < 0:
+                                    drop = True
+                                elif released[f] != 0:
+                                    f = -1
+                                break
+                        if drop:
+                            continue
                         if m >= nbr.shape[0]:
                             grown = np.empty(2 * nbr.shape[0], dtype=np.int32)
                             grown[:m] = nbr[:m]
                             nbr = grown
+                            grownf = np.empty(2 * pflag.shape[0], dtype=np.int64)
+                            grownf[:m] = pflag[:m]
+                            pflag = grownf
                         nbr[m] = j
+                        pflag[m] = f
                         m += 1
         # insertion sort of the short row (merge of the history needs sorted keys)
         for a in range(row0 + 1, m):
             v = nbr[a]
+            fv = pflag[a]
             b = a - 1
             while b >= row0 and nbr[b] > v:
                 nbr[b + 1] = nbr[b]
+                pflag[b + 1] = pflag[b]
                 b -= 1
             nbr[b + 1] = v
+            pflag[b + 1] = fv
         start[i + 1] = m
-    return start, nbr[:m]
+    return start, nbr[:m], pflag[:m]
 
 
 @njit(cache=True)

@@ -42,6 +42,13 @@ remapped and per-particle arrays in `particle_data_fields` permuted when the ste
 re-orders particles (or pass `sort_every=0`). A part that handles contact between
 bonded discs itself can switch disc-disc contact off with `System(contacts=False)`.
 
+Contact inside bonded bodies: `System.exclusion` (dem.state.ContactExclusion) names the
+pairs that get no contact while they are joined (the bonds). At each list build the
+exclusion is turned into rows by lower index (O(N + E), from the pairs as currently
+numbered, so re-ordering only has to remap the pairs) and the candidate pairs found there
+are dropped (excluded for good) or kept with their flag (releasable: the contact kernel
+skips them while the flag is 0, e.g. until the bond breaks).
+
 Loads and supports
 ------------------
 `System.loads` (dem.state.Loads): per-particle force vectors scaled by piecewise-linear
@@ -65,9 +72,9 @@ from .energy import TERMS, InstabilityMonitor, ledger_total
 from ._jit import closure_njit, stable_module, stable_uuid
 from .errors import DemInputError, DemInstabilityError
 from .leapfrog import apply_loads, choose_time_step, critical_time_step, make_integrator
-from .neighbors import (build_pairs, max_row_span, merge_history, pair_keys, remap_history,
-                        spatial_order, split_rows)
-from .state import Loads, ParticleState, System
+from .neighbors import (build_pairs, build_pairs_excluding, exclusion_rows, max_row_span, merge_history,
+                        pair_keys, remap_history, spatial_order, split_rows)
+from .state import ContactExclusion, Loads, ParticleState, System
 from .walls import Walls, build_wall_list, make_wall_kernel
 
 PROBE_QUANTITIES = ("x", "y", "ux", "uy", "vx", "vy")
@@ -113,7 +120,7 @@ class Result:
 # ----------------------------------------------------------------------------- no-op parts
 @njit(cache=True)
 def _no_contacts(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
-                 kn, kt, mu, pn, pt, dt, blocks, halo):
+                 kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released):
     return 0.0, 0.0, 0.0, 0
 
 
@@ -171,23 +178,28 @@ def _split_rows_nb(start, nblocks):
 # ----------------------------------------------------------------------------- stepper
 @lru_cache(maxsize=None)
 def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads, has_gravity,
-                 has_fixity, has_rotation, part_kernels, parallel, one_class=False):
-    """Compose and jit the time loop for one combination of sub-models (memoised)."""
+                 has_fixity, has_rotation, part_kernels, parallel, one_class=False, exclusion="none"):
+    """Compose and jit the time loop for one combination of sub-models (memoised).
+
+    exclusion: "none" | "static" (joined pairs left out of the Verlet list) | "releasable"
+    (some of them may be released during the run: kept in the list with their flag)."""
     H, _, _ = history_width(damping, tangential)
-    contact_k = make_contact_kernel(normal, damping, tangential, parallel, one_class) if has_contacts else _no_contacts
+    EXCL = exclusion != "none"
+    contact_k = (make_contact_kernel(normal, damping, tangential, parallel, one_class, exclusion == "releasable")
+                 if has_contacts else _no_contacts)
     wall_k = make_wall_kernel(normal, damping, tangential, parallel, one_class) if has_walls else _no_walls
     parts_k = _chain_parts(part_kernels)
     integ = make_integrator(has_gravity, has_fixity, has_rotation, parallel)
     HAS_CONTACTS, HAS_WALLS, HAS_LOADS, PARALLEL = has_contacts, has_walls, has_loads, parallel
     TAG = (f"stepper:{normal},{damping},{tangential},{has_contacts},{has_walls},{has_loads},{has_gravity},"
-           f"{has_fixity},{has_rotation},{parallel},{one_class}," + ",".join(f"{k.py_func.__module__}.{k.py_func.__qualname__}" for k in part_kernels))
+           f"{has_fixity},{has_rotation},{parallel},{one_class},{exclusion}," + ",".join(f"{k.py_func.__module__}.{k.py_func.__qualname__}" for k in part_kernels))
 
     @closure_njit(TAG, cache=not parallel)   # a stepper linking parallel kernels: see dem._jit
     def advance(step0, nsteps, dt, pos, vel, rot, omega, radius, mass, minv, iinv, free, mat,
                 force, moment, start, nbr, hist, blocks, halo,
                 wstart, widx, whist, ends, wvel, wmat, caps, wspeed,
                 kn, kt, mu, pn, pt, lp, lvec, lgroup, ltimes, lvalues,
-                gx, gy, skin, xb, tbuild, maxd2, acc, pdata):
+                gx, gy, skin, xb, tbuild, maxd2, acc, pdata, xpairs, xflag, released, pflag):
         n = pos.shape[0]
         S = ends.shape[0]
         nb = blocks.shape[0] - 1
@@ -201,7 +213,12 @@ def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads
                 if travel > 0.5 * skin or acc[A_REBUILD] < 0:
                     if HAS_CONTACTS:
                         ok = pair_keys(start, nbr, n)
-                        start, nbr = build_pairs(pos, radius, skin, nbr.shape[0])
+                        if EXCL:
+                            xs, xp, xf = exclusion_rows(xpairs, xflag, n)
+                            start, nbr, pflag = build_pairs_excluding(pos, radius, skin, nbr.shape[0],
+                                                                      xs, xp, xf, released)
+                        else:
+                            start, nbr = build_pairs(pos, radius, skin, nbr.shape[0])
                         hist = merge_history(ok, hist, pair_keys(start, nbr, n), H)
                         if PARALLEL:
                             blocks = _split_rows_nb(start, nb)
@@ -225,7 +242,7 @@ def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads
             spring = 0.0
             if HAS_CONTACTS:
                 e, dd, fr, nc = contact_k(pos, vel, omega, radius, mass, mat, force, moment, start, nbr,
-                                          hist, kn, kt, mu, pn, pt, dt, blocks, halo)
+                                          hist, kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
                 spring += e
                 acc[A_DAMP] += dd
                 acc[A_FRIC] += fr
@@ -255,7 +272,7 @@ def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads
                 status = 1
                 bad = k
                 break
-        return start, nbr, hist, blocks, halo, wstart, widx, whist, tbuild, maxd2, status, bad
+        return start, nbr, hist, blocks, halo, wstart, widx, whist, tbuild, maxd2, status, bad, pflag
 
     return advance
 
@@ -345,6 +362,14 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
     n = st.n
     walls = system.walls if (system.walls is not None and system.walls.n > 0) else None
     has_contacts = bool(system.contacts) and n > 1
+    excl = system.exclusion if has_contacts else None
+    if excl is not None:
+        if not isinstance(excl, ContactExclusion):
+            raise DemInputError("system.exclusion must be a dem.state.ContactExclusion")
+        xp = np.asarray(excl.pairs)
+        if xp.size and (xp.min() < 0 or xp.max() >= n):
+            raise DemInputError("exclusion.pairs: particle index out of range")
+    exclusion = "none" if excl is None else ("releasable" if excl.releasable else "static")
     has_walls = walls is not None
     loads = system.loads if (system.loads is not None and system.loads.particle.size > 0) else None
     gravity = np.asarray(system.gravity, dtype=np.float64)
@@ -421,6 +446,14 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
         R.lp, R.lvec, R.lgroup = np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
         R.ltimes, R.lvalues = np.zeros((1, 1)), np.zeros((1, 1))
     R.pdatas = [tuple(p.data) for p in parts]
+    if excl is not None:
+        R.xpairs = np.ascontiguousarray(np.asarray(excl.pairs, dtype=np.int64).reshape(-1, 2))
+        R.xflag = np.ascontiguousarray(np.asarray(excl.flag, dtype=np.int64))
+        R.released = excl.released if excl.released.size else np.zeros(1, dtype=np.int8)
+    else:
+        R.xpairs, R.xflag, R.released = np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64), \
+            np.zeros(1, dtype=np.int8)
+    R.pflag = np.zeros(0, dtype=np.int64)
     R.tbuild = 0.0
     R.maxd2 = 0.0
     R.acc = np.zeros(12)
@@ -446,6 +479,8 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
         else:
             wkeys, whist = np.zeros(0, dtype=np.int64), R.whist
         R.lp = inv[R.lp] if R.lp.size else R.lp
+        if R.xpairs.size:
+            R.xpairs = np.ascontiguousarray(inv[R.xpairs])
         newp = []
         for part, d in zip(parts, R.pdatas):
             d = list(d)
@@ -456,7 +491,11 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
             newp.append(tuple(d))
         R.pdatas = newp
         # rebuild lists now and carry the history over
-        if has_contacts:
+        if has_contacts and excl is not None:
+            xs, xp, xf = exclusion_rows(R.xpairs, R.xflag, n)
+            R.start, R.nbr, R.pflag = build_pairs_excluding(R.pos, R.radius, skin, R.nbr.shape[0], xs, xp, xf,
+                                                            R.released)
+        elif has_contacts:
             R.start, R.nbr = build_pairs(R.pos, R.radius, skin, R.nbr.shape[0])
             R.hist = merge_history(keys, hist, pair_keys(R.start, R.nbr, n), H)
             if parallel:
@@ -482,17 +521,18 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
 
     stepper = make_stepper(normal, damping, tangential, has_contacts, has_walls, loads is not None,
                            has_gravity, has_fixity, has_rotation,
-                           tuple(p.kernel for p in parts), parallel, len(mats) == 1)
+                           tuple(p.kernel for p in parts), parallel, len(mats) == 1, exclusion)
     gx, gy = float(gravity[0]), float(gravity[1])
 
     def run(step0, k):
         (R.start, R.nbr, R.hist, R.blocks, R.halo, R.wstart, R.widx, R.whist, R.tbuild, R.maxd2,
-         status, bad) = stepper(
+         status, bad, R.pflag) = stepper(
             step0, k, dt, R.pos, R.vel, R.rot, R.omega, R.radius, R.mass, R.minv, R.iinv, R.free, R.mat,
             R.force, R.moment, R.start, R.nbr, R.hist, R.blocks, R.halo,
             R.wstart, R.widx, R.whist, R.ends, R.wvel, R.wmat, R.caps, wspeed,
             kn, kt, mu, pn, pt, R.lp, R.lvec, R.lgroup, R.ltimes, R.lvalues,
-            gx, gy, skin, R.xb, R.tbuild, R.maxd2, R.acc, _nest(R.pdatas))
+            gx, gy, skin, R.xb, R.tbuild, R.maxd2, R.acc, _nest(R.pdatas), R.xpairs, R.xflag, R.released,
+            R.pflag)
         if status:
             raise DemInstabilityError(
                 f"unstable: non-finite or exploding position at t={bad * dt:.6g} s (step {bad}); "
@@ -592,6 +632,7 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
             timings=dict(setup=t_setup, jit=t_jit, loop=t_loop, output=t_out),
             dt=dt, critical_dt=t_cr,
             model=dict(normal=normal, damping=damping, tangential=tangential, contacts=has_contacts,
+                       exclusion=exclusion,
                        walls=has_walls, loads=loads is not None, gravity=has_gravity, fixity=has_fixity,
                        rotation=has_rotation, parts=tuple(p.name for p in parts), threads=threads))
 

@@ -236,6 +236,54 @@ class ForcePart:
 
 
 @dataclass(frozen=True)
+class ContactExclusion:
+    """Disc pairs that get no disc-disc contact while they are joined (a bonded body).
+
+    pairs     (E, 2) int64   disc indices (any order within a pair); typically the bonds
+    flag      (E,) int64     index into `released` of the flag that frees the pair, or -1:
+                             excluded for the whole run
+    released  (F,) int8      0 = still joined, 1 = released: from the next step on the pair
+                             is an ordinary contact (e.g. the bond part's `broken` array,
+                             the same object, updated in place by its kernel)
+
+    The stepper remaps `pairs` when it re-orders the discs; `released` is indexed by the
+    pair's slot, which re-ordering does not change. Pairs excluded for good (flag -1) are
+    dropped when the Verlet list is built (they cost nothing per step); releasable pairs
+    stay in the list and are checked against their flag at every step.
+    """
+
+    pairs: np.ndarray
+    flag: np.ndarray
+    released: np.ndarray
+
+    def __post_init__(self):
+        p = np.asarray(self.pairs)
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise DemInputError(f"exclusion.pairs must have shape (E, 2), got {p.shape}")
+        f = np.asarray(self.flag)
+        if f.shape != (p.shape[0],):
+            raise DemInputError(f"exclusion.flag must have shape ({p.shape[0]},), got {f.shape}")
+        r = np.asarray(self.released)
+        if r.ndim != 1 or (f.size and f.max(initial=-1) >= r.shape[0]):
+            raise DemInputError("exclusion.flag indexes beyond exclusion.released")
+
+    @property
+    def releasable(self) -> bool:
+        return bool(np.any(np.asarray(self.flag) >= 0))
+
+    @staticmethod
+    def of_bonds(pairs, broken=None) -> "ContactExclusion":
+        """Exclude every bonded pair (M, 2); with `broken` (M,) int8 (the bond part's array,
+        shared) a pair is released when its bond breaks."""
+        p = np.ascontiguousarray(np.asarray(pairs, dtype=np.int64).reshape(-1, 2))
+        if broken is None or np.asarray(broken).size == 0:
+            return ContactExclusion(p, -np.ones(p.shape[0], dtype=np.int64), np.zeros(0, dtype=np.int8))
+        if np.asarray(broken).shape != (p.shape[0],):
+            raise DemInputError("exclusion: broken must have one flag per pair")
+        return ContactExclusion(p, np.arange(p.shape[0], dtype=np.int64), broken)
+
+
+@dataclass(frozen=True)
 class System:
     """Everything a run needs except the time controls.
 
@@ -248,6 +296,8 @@ class System:
     parts:     tuple of ForcePart (bonds, ...)
     contacts:  False disables disc-disc contact entirely (e.g. a bonded lattice that
                handles contact itself)
+    exclusion: ContactExclusion or None: pairs that get no contact while joined (the
+               intact bonds of a bonded body, see dem.bonded.contact_exclusion)
     """
 
     particles: ParticleState
@@ -258,3 +308,4 @@ class System:
     contact: ContactModel = field(default_factory=ContactModel)
     parts: tuple = ()
     contacts: bool = True
+    exclusion: ContactExclusion | None = None

@@ -28,6 +28,12 @@ from ..scene import GRAVITY, Scene
 SUPPORT_DISTANCE = 1.5   # x R (x dx / 2 on a lattice stretched by the fit): both staggered rows at a support
 BOND_TOLERANCE = 0.2     # x R: bonded neighbours are closer than R_i + R_j + 0.2 R
 EXACT_DT_LIMIT = 50000   # discs: above, the critical step comes from the Gershgorin bound
+CONTACT_SKIN = 1.0       # x R_min: Verlet skin of the self-contact list (rebuilt after 0.5 R of travel);
+                         # below the hexagonal lattice's unbonded spacing 2 sqrt(3) R - 2 R = 1.46 R, so
+                         # an intact lattice's list stays empty
+INTERPENETRATION_BOUND = 0.5  # x R: unjoined discs overlapping more than this have passed into the
+                              # other body (a disc inside a hexagonal lattice overlaps a neighbour by
+                              # >= (2 - 2/sqrt(3)) R = 0.85 R); contact keeps overlaps to a few % of R
 
 
 def _polygons(scene: Scene):
@@ -113,12 +119,16 @@ def continuum_system(scene: Scene):
             if n <= EXACT_DT_LIMIT else k_bound)
     fracture = "softening" if m.tensile_strength > 0 else "none"
     plasticity = scene.dem.plasticity
+    contact, materials, classes = _self_contact(scene, pack, bonds, K, particles, kn)
+    if classes is not None:
+        particles.material[:] = classes
     try:
         part = dem.bonded.make_bond_part(
             bonds, n, mesh=mesh if plasticity != "none" else None, E=m.E, nu=m.nu, plasticity=plasticity,
             yield_stress=m.yield_stress or 0.0, hardening=m.hardening, fracture=fracture,
             tensile_strength=m.tensile_strength, fracture_energy=m.fracture_energy,
-            threads=scene.dem.threads, max_stiffness=kmax)
+            threads=scene.dem.threads, max_stiffness=kmax * contact["dt_stiffness_factor"],
+            broken_contact=not contact["on"])
     except dem.DemInputError as exc:
         raise InputError(f"dem: {exc}") from None
     parts = [part.force_part]
@@ -132,7 +142,8 @@ def continuum_system(scene: Scene):
         damping_c = 2.0 * scene.dem.damping * w1
         parts.append(dem_control.make_mass_damping_part(particles.mass, damping_c))
     system = dem.System(particles=particles, gravity=gravity, loads=loads, parts=tuple(parts),
-                        contacts=False)
+                        materials=materials, contacts=contact["on"],
+                        exclusion=dem.bonded.contact_exclusion(part) if contact["on"] else None)
     meta = {
         "resolution": {"particles": int(n), "radius": scene.dem.radius, "bonds": int(bonds.m),
                        "packing": pack.meta()},
@@ -144,10 +155,55 @@ def continuum_system(scene: Scene):
                           "critical_dt_assembled": 2.0 * math.sqrt(float(particles.mass.min()) / kmax) if kmax > 0 else None,
                           "critical_dt_gershgorin": 2.0 * math.sqrt(float(particles.mass.min()) / k_bound) if k_bound > 0 else None,
                           "critical_dt_method": "lanczos" if n <= EXACT_DT_LIMIT else "gershgorin",
+                          "self_contact": contact,
                           "damping": {"ratio": scene.dem.damping, "first_frequency": w1, "mass_coefficient": damping_c}},
     }
     post = ContinuumPost(scene, pack, mesh, part, particles, lever=lever, stiffness=K)
+    post.contact_skin = CONTACT_SKIN * float(R.min()) if contact["on"] else None
     return system, [], meta, post
+
+
+def _self_contact(scene: Scene, pack, bonds, K, particles, kn):
+    """Disc contact inside the bonded body (dem.bonded, module docstring: pairs joined by an
+    intact bond are carried by the bond alone; all others, broken bonds included, contact).
+
+    Law: linear normal spring kn_c = the bond model's kn (x the region's stiffness factor:
+    one material class per region, pair value the geometric mean), the spring a broken bond
+    kept before (dem.bonds, broken_contact), i.e. a contact is as stiff as the bond axially;
+    Coulomb friction `dem.contact_friction` (default 0: frictionless, no tangential code)
+    with kt_c = kn_c; no dashpot. Critical step: frictionless contacts only fill the slots
+    of missing bonds with a spring no stiffer than the bond's axial one, so the lattice's
+    assembled limit stands; with friction the tangential springs also load the rotations,
+    and the limit is scaled by dem.bonded.self_contact_factor (a Gershgorin ratio).
+    Returns (meta dict, materials, particle classes or None)."""
+    import dem
+    import dem.bonded
+
+    d = scene.dem
+    if not d.self_contact:
+        return {"on": False, "dt_stiffness_factor": 1.0}, (dem.Material(),), None
+    mu = float(d.contact_friction)
+    factors = [1.0] + [float(r.stiffness_factor) for r in d.regions]
+    classes = None
+    if d.regions:
+        classes = np.zeros(pack.n, dtype=np.int64)
+        for k, reg in enumerate(d.regions, 1):
+            x0, y0, x1, y1 = reg.box
+            x = pack.position
+            classes[(x[:, 0] >= x0) & (x[:, 0] <= x1) & (x[:, 1] >= y0) & (x[:, 1] <= y1)] = k
+    kn_cls = [float(kn) * f for f in factors]
+    kt_cls = [k if mu > 0 else 0.0 for k in kn_cls]
+    materials = tuple(dem.Material(kn=a, kt=b, friction=mu) for a, b in zip(kn_cls, kt_cls))
+    factor = 1.0
+    if mu > 0:
+        # each disc's largest pair value: with the stiffest class it can meet
+        kmax_pair = np.sqrt(np.asarray(kn_cls)[classes if classes is not None else 0] * max(kn_cls))
+        factor = dem.bonded.self_contact_factor(K, particles.mass, particles.inertia, particles.fixed,
+                                                bonds.pairs, pack.radius, kmax_pair, kmax_pair)
+    return ({"on": True, "kn": kn_cls[0], "kt": kt_cls[0], "friction": mu, "law": "hooke",
+             "dt_stiffness_factor": factor, "skin": CONTACT_SKIN * float(pack.radius.min()),
+             "interpenetration_bound_R": INTERPENETRATION_BOUND},
+            materials, classes)
 
 
 def first_frequency(K, mass, inertia, fixed) -> float:
@@ -289,7 +345,29 @@ class ContinuumPost:
 
     def simulate_kwargs(self) -> dict:
         # every output time is needed in full to interpolate the probes
-        return {"snapshot_every": self.scene.time.output_every}
+        kw = {"snapshot_every": self.scene.time.output_every}
+        if getattr(self, "contact_skin", None):
+            kw["skin"] = self.contact_skin
+        return kw
+
+    def unjoined_gaps(self, snapshots) -> dict:
+        """Smallest gap between discs not joined by an intact bond over the snapshots (x R,
+        negative = overlap): how far the body passed into itself (dem.bonded.unjoined_gap)."""
+        import dem.bonded
+
+        pairs = np.column_stack([self.part.bonds.pairs[:, 0], self.part.bonds.pairs[:, 1]])
+        broken = self.part.broken if self.part.fracture != "none" else np.zeros(len(pairs), bool)
+        t_break = self.part.data[15] if self.part.fracture != "none" else np.zeros(len(pairs))
+        worst = (math.inf, -1, -1, math.nan)
+        for s in snapshots:
+            joined = ~(broken & (t_break <= s.t))
+            g, i, j = dem.bonded.unjoined_gap(s.position, s.radius, pairs, joined)
+            if g < worst[0]:
+                worst = (g, i, j, s.t)
+        return {"min_gap_R": worst[0] if math.isfinite(worst[0]) else None, "pair": [worst[1], worst[2]],
+                "time": worst[3] if math.isfinite(worst[3]) else None,
+                "bound_R": -INTERPENETRATION_BOUND,
+                "interpenetrated": bool(math.isfinite(worst[0]) and worst[0] < -INTERPENETRATION_BOUND)}
 
     def write(self, w, res):
         import dem
@@ -299,6 +377,7 @@ class ContinuumPost:
         model = "hencky" if self.scene.dem.stress_model == "hencky" else "neo-hookean"
         loc = stz.locate_points(self.mesh, self.points) if len(self.points) else None
         snaps = res.snapshots
+        w.meta["self_contact"] = self.unjoined_gaps(snaps)
         T, P = len(snaps), len(self.probes)
         vals = {q: np.zeros((T, P)) for q in ("ux", "uy", "sxx", "syy", "sxy")}
         G = len(self.grid)
