@@ -8,6 +8,9 @@ core for the elastic lattice of 1e5 discs, and scaling on two threads.
 Rows:
   elastic                 bonds only: the kernel compiled without plasticity or fracture code
   elastic ks=0            the same with ks = 0: compiled without the bending terms
+  elastic+contact         `elastic` with disc contact between unjoined discs on (System.exclusion:
+                          the intact bonds left out of the Verlet list, as compare's bonded scenes
+                          run by default): the price of the contact search on an intact lattice
   fracture (inactive)     the softening-fracture kernel with f_t so high that no bond cracks:
                           the price of having fracture code in the loop (vs `elastic`)
   reduced-stiffness /10   plasticity updated every 10 steps (thesis 5.13-5.14)
@@ -31,18 +34,19 @@ import time
 import numba
 import numpy as np
 
-from dem.bonded import make_bond_part
+from dem.bonded import contact_exclusion, make_bond_part
 from dem.bonds import bond_stiffness, find_bonds, make_bonds
 from dem.lattice import assemble_stiffness, max_stiffness_equivalent
 from dem.leapfrog import critical_time_step
 from dem.packing import lattice_packing
 from dem.simulate import simulate
-from dem.state import System, make_particles
+from dem.state import Material, System, make_particles
 from dem.stress import virtual_mesh
 
 CASES = {   # name: (nu, make_bond_part keywords)
     "elastic": (0.2, {}),
     "elastic ks=0": (0.25, {}),
+    "elastic+contact": (0.2, {}),
     "fracture (inactive)": (0.2, dict(fracture="softening", tensile_strength=1e12, fracture_energy=1e6)),
     "reduced-stiffness /10": (0.2, dict(plasticity="reduced-stiffness", yield_stress=1e9, every=10)),
     "permanent-set /10": (0.2, dict(plasticity="permanent-set", yield_stress=1e9, every=10)),
@@ -91,18 +95,23 @@ def kernel_rate(sc, kw, threads, calls, repeats, mesh):
     return n * calls / w, n * calls / c
 
 
-def stepper_rate(sc, kw, threads, steps, repeats, mesh):
+def stepper_rate(sc, kw, threads, steps, repeats, mesh, contact=False):
     n = sc["p"].n
     part = make_bond_part(sc["b"], n, mesh=mesh, E=sc["E"], nu=sc["nu"], threads=threads,
-                          max_stiffness=sc["kmax"], **kw)
-    system = System(particles=sc["st"], gravity=(0.0, -9.81), parts=(part.force_part,), contacts=False)
+                          max_stiffness=sc["kmax"], broken_contact=not contact, **kw)
+    if contact:
+        system = System(particles=sc["st"], gravity=(0.0, -9.81), parts=(part.force_part,),
+                        materials=(Material(kn=float(sc["b"].kn.max())),), exclusion=contact_exclusion(part))
+    else:
+        system = System(particles=sc["st"], gravity=(0.0, -9.81), parts=(part.force_part,), contacts=False)
     dt = 0.1 * critical_time_step(sc["st"].mass, 0.0, extra_stiffness=sc["kmax"], fixed=sc["st"].fixed)
-    simulate(system, 5 * dt, dt=dt, threads=threads, output_every=5 * dt, sort_every=0)     # jit
+    skin = sc["R"] if contact else None     # compare's bonded scenes: 1 R (dem_continuum.CONTACT_SKIN)
+    simulate(system, 5 * dt, dt=dt, threads=threads, output_every=5 * dt, sort_every=0, skin=skin)     # jit
     loops = []
 
     def run():
         part.reset()
-        res = simulate(system, steps * dt, dt=dt, threads=threads, output_every=steps * dt, sort_every=0)
+        res = simulate(system, steps * dt, dt=dt, threads=threads, output_every=steps * dt, sort_every=0, skin=skin)
         loops.append(res.timings["loop"])
     w, c = timed(run, repeats)
     return n * steps / min(loops), n * steps / c
@@ -130,7 +139,7 @@ def main():
             for threads in ((1, two) if name.startswith("elastic") else (1,)):
                 numba.set_num_threads(threads)
                 k, kc = kernel_rate(sc, kw, threads, calls, repeats, mesh)
-                s, scpu = stepper_rate(sc, kw, threads, steps, repeats, mesh)
+                s, scpu = stepper_rate(sc, kw, threads, steps, repeats, mesh, contact=name.endswith("+contact"))
                 if (name, threads) == ("elastic", 1):
                     base = dict(k=kc, s=scpu)
                 rel = (f"   time x{base['k'] / kc:4.2f} kernel, x{base['s'] / scpu:4.2f} stepper (cpu) vs elastic"

@@ -7,8 +7,17 @@ classifies each one into exactly one of three outcomes:
     refused   refused up front with bad input (exit 2), the message naming the key
     stopped   stopped with a numerical failure (exit 3), the message naming what and when
 
-A run marked ok whose energy drift exceeds the bound, or that holds NaN, is reported as
-`violation` — the one outcome that must never happen, and what the tests look for.
+A run marked ok whose energy drift exceeds the bound, or that holds NaN, or a bonded body
+whose unjoined discs passed into each other (meta `self_contact.min_gap_R` below
+-INTERPENETRATION_BOUND, compare.runners.dem_continuum: a disc inside a hexagonal
+lattice overlaps a neighbour by at least 0.85 R, contact keeps overlaps at a few % of R),
+is reported as `violation` — the one outcome that must never happen, and what the tests
+look for.
+
+Very large rotations: a sweep of a scene on the s-beam geometry (meshes/s_beam.geo) adds
+the case "fold onto itself": the scene run on to FOLD_END = 2 s, when the upper half-ring
+has swung down through the lower one (without contact from t = 1.85 s, min gap -1.95 R at
+R = 0.0266 m); it must end stable with contact, and shows up as a violation without.
 
 Energy drift = max_t |total(t) - total(0)| / E_play, E_play = max_t of
 |kinetic| + |elastic| + |potential - potential(0)| + |dissipated| + |external work|, the
@@ -35,6 +44,8 @@ from .scene import Scene
 DRIFT_BOUND = 0.1    # dem's instability monitor stops a run above this (dem.simulate energy_tolerance)
 QUIET_DRIFT = 0.01   # the issue's bar at dt_factor 0.1: below 1% of the energy in play
 DT_RATIOS = (0.05, 0.1, 0.2, 0.5, 0.9, 1.1, 1.5)
+FOLD_END = 2.0       # s: the s-beam's upper half-ring has folded through the lower one by then
+FOLD_GEOMETRY = "s_beam.geo"
 
 
 @dataclass
@@ -96,7 +107,22 @@ def dem_cases(scene: Scene, predicted_dt: float | None = None) -> list[Case]:
         g = scene.loads.gravity
         cases.append(Case("gravity x1000", "load", {"loads.gravity": [1000 * g[0], 1000 * g[1]],
                                                    "dem.dt_factor": 0.1, "dem.dt": None}, x=1000))
+        fold = fold_case(scene)
+        if fold is not None:
+            cases.append(fold)
     return cases
+
+
+def fold_case(scene: Scene) -> Case | None:
+    """Very large rotations: the s-beam folding onto itself (module docstring), or None for
+    other geometries. Judged by the energy drift and by the unjoined discs' smallest gap."""
+    from pathlib import PurePath
+
+    if scene.geometry is None or PurePath(str(scene.geometry.file)).name != FOLD_GEOMETRY:
+        return None
+    return Case("fold onto itself", "large rotation",
+                {"time.end": FOLD_END, "time.output_every": 0.01, "time.snapshot_every": FOLD_END,
+                 "dem.dt_factor": 0.1, "dem.dt": None}, x=FOLD_END)
 
 
 def _half_box(scene: Scene):
@@ -149,8 +175,16 @@ def _run_case(scene: Scene, method: str, case: Case, out: Path, predicted_dt: fl
         case.critical_dt = float(run.meta.get("critical_dt", math.nan))
         probes_finite = all(np.all(np.isfinite(ph[q])) for ph in run.probes.values()
                             for q in ("ux", "uy") if q in ph.columns)
+        contact = run.meta.get("self_contact") or {}
+        gap = contact.get("min_gap_R")
+        if gap is not None:
+            case.extra["min_gap_R"] = gap
         if not probes_finite or not math.isfinite(case.drift):
             case.outcome, case.message = "violation", "run marked ok holds NaN/Inf"
+        elif contact.get("interpenetrated"):
+            case.outcome = "violation"
+            case.message = (f"unjoined discs interpenetrate: min gap {gap:.3g} R below {contact.get('bound_R')} R "
+                            f"at t={contact.get('time')} s (discs {contact.get('pair')})")
         elif case.drift > DRIFT_BOUND:
             case.outcome = "violation"
             case.message = f"finished with energy drift {case.drift:.3g} above the bound {DRIFT_BOUND}"
@@ -208,6 +242,7 @@ def write_stability_report(scene, method, cases, out: Path, predicted):
 
     rows = [{"case": c.name, "family": c.family, "x": c.x, "outcome": c.outcome, "drift": c.drift,
              "quiet": bool(c.extra.get("quiet", False)), "dt": c.dt, "critical_dt": c.critical_dt,
+             "min_gap_R": c.extra.get("min_gap_R", math.nan),
              "wall": c.wall, "message": c.message} for c in cases]
     with open(out / "stability.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["case"])

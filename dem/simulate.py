@@ -491,12 +491,13 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
             newp.append(tuple(d))
         R.pdatas = newp
         # rebuild lists now and carry the history over
-        if has_contacts and excl is not None:
-            xs, xp, xf = exclusion_rows(R.xpairs, R.xflag, n)
-            R.start, R.nbr, R.pflag = build_pairs_excluding(R.pos, R.radius, skin, R.nbr.shape[0], xs, xp, xf,
-                                                            R.released)
-        elif has_contacts:
-            R.start, R.nbr = build_pairs(R.pos, R.radius, skin, R.nbr.shape[0])
+        if has_contacts:
+            if excl is not None:
+                xs, xp, xf = exclusion_rows(R.xpairs, R.xflag, n)
+                R.start, R.nbr, R.pflag = build_pairs_excluding(R.pos, R.radius, skin, R.nbr.shape[0], xs, xp, xf,
+                                                                R.released)
+            else:
+                R.start, R.nbr = build_pairs(R.pos, R.radius, skin, R.nbr.shape[0])
             R.hist = merge_history(keys, hist, pair_keys(R.start, R.nbr, n), H)
             if parallel:
                 R.blocks = _split_rows_nb(R.start, nblocks)
