@@ -241,12 +241,15 @@ def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads
             # 3.-6. forces
             spring = 0.0
             if HAS_CONTACTS:
-                e, dd, fr, nc = contact_k(pos, vel, omega, radius, mass, mat, force, moment, start, nbr,
-                                          hist, kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
-                spring += e
-                acc[A_DAMP] += dd
-                acc[A_FRIC] += fr
-                acc[A_NCON] = nc
+                if start[n] > 0:     # an intact bonded body's list is empty: no kernel call at all
+                    e, dd, fr, nc = contact_k(pos, vel, omega, radius, mass, mat, force, moment, start, nbr,
+                                              hist, kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
+                    spring += e
+                    acc[A_DAMP] += dd
+                    acc[A_FRIC] += fr
+                    acc[A_NCON] = nc
+                else:
+                    acc[A_NCON] = 0
             if HAS_WALLS:
                 e, dd, fr, ww, nc = wall_k(pos, vel, omega, radius, mass, mat, force, moment, wstart, widx,
                                            whist, ends, wvel, wmat, caps, kn, kt, mu, pn, pt, t, dt, nb)

@@ -77,3 +77,23 @@ def test_stability_campaign_page_renders(tmp_path):
     assert summary["stability"][0]["empirical_limit_ratio"] == 0.9
     md = (tmp_path / "out" / "report.md").read_text()
     assert "# Stability" in md and "dt/dt_crit=1.1" in md
+
+
+def test_fold_case_stable_with_contact_violation_without(tmp_path):
+    """Very large rotations (issue 6): the sweep of s-beam-fold runs its "fold onto itself"
+    case (to 2 s; the upper half-ring swings through the lower one from 1.85 s) and finds it
+    stable: energy drift below the 10% bound and the unjoined discs' smallest gap above
+    -0.5 R (compare.stability; measured -0.06 R). With contact off the same case is a
+    violation, never "stable": a pass-through cannot hide behind a small energy drift."""
+    from compare.stability import fold_case
+
+    for on, expect in ((True, "stable"), (False, "violation")):
+        scene = load_scene("s-beam-fold", overrides=[f"dem.self_contact={str(on).lower()}"])
+        case = fold_case(scene)
+        assert case is not None and case.family == "large rotation"
+        (c,) = _sweep(scene, tmp_path / str(on), [case])
+        assert c.outcome == expect, (c.outcome, c.message, c.extra)
+        if on:
+            assert c.extra["min_gap_R"] > -0.5 and c.drift < 0.1
+        else:
+            assert c.extra["min_gap_R"] < -0.5 and "interpenetrate" in c.message
