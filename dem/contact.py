@@ -253,7 +253,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
 
     kernel(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
            kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
-        -> (energy, damping_diss, friction_diss, contacts)
+        -> (energy, damping_diss, friction_diss, contacts, largest overlap / mean radius)
     releasable: list entries with pflag[p] = f >= 0 are joined pairs (intact bonds that
     may break, dem.neighbors.build_pairs_excluding) and are skipped while released[f] == 0;
     without it pflag and released are not read (pairs excluded for good are not in the list).
@@ -279,7 +279,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
         rs = radius[i] + radius[j]
         d2 = dx * dx + dy * dy
         if d2 >= rs * rs:
-            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         d = math.sqrt(d2)
         inv = 1.0 / d
         nx = dx * inv
@@ -303,7 +303,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
         fx, fy, ft, e, dd, fr = law(nx, ny, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], wr,
                                     delta, meff, reff, kn[ci, cj], kt[ci, cj], mu[ci, cj],
                                     pn[ci, cj], pt[ci, cj], dt, hist, p, True)
-        return True, fx, fy, ft, e, dd, fr
+        return True, fx, fy, ft, e, dd, fr, 2.0 * delta / rs
 
     @closure_njit(TAG, inline="always")
     def separated(i, j, p, vel, omega, radius, dt, hist, pos, mat, kt):
@@ -345,6 +345,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
             ddis = 0.0
             fdis = 0.0
             ncon = 0
+            ovmax = 0.0
             n = pos.shape[0]
             for i in range(n):
                 if start[i] == start[i + 1]:
@@ -358,10 +359,12 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
                         if f >= 0 and released[f] == 0:
                             continue
                     j = nbr[p]
-                    act, fx, fy, ft, e, dd, fr = pair(i, j, p, pos, vel, omega, radius, mass, mat,
+                    act, fx, fy, ft, e, dd, fr, ov = pair(i, j, p, pos, vel, omega, radius, mass, mat,
                                                       kn, kt, mu, pn, pt, dt, hist)
                     if act:
                         ncon += 1
+                        if ov > ovmax:
+                            ovmax = ov
                         fxi += fx
                         fyi += fy
                         force[j, 0] -= fx
@@ -381,14 +384,14 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
                 force[i, 1] += fyi
                 if TANG:
                     moment[i] += mi
-            return energy, ddis, fdis, ncon
+            return energy, ddis, fdis, ncon, ovmax
         return kernel
 
     @closure_njit(TAG, parallel=True, fastmath=False)
     def kernel_par(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
                    kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released):
         nb = blocks.shape[0] - 1
-        acc = np.zeros((nb, 4))
+        acc = np.zeros((nb, 5))
         for b in prange(nb):
             lo = blocks[b]
             hi = blocks[b + 1]
@@ -396,6 +399,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
             ddis = 0.0
             fdis = 0.0
             ncon = 0
+            ovmax = 0.0
             for k in range(halo.shape[1]):
                 halo[b, k, 0] = 0.0
                 halo[b, k, 1] = 0.0
@@ -410,10 +414,12 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
                         if f >= 0 and released[f] == 0:
                             continue
                     j = nbr[p]
-                    act, fx, fy, ft, e, dd, fr = pair(i, j, p, pos, vel, omega, radius, mass, mat,
+                    act, fx, fy, ft, e, dd, fr, ov = pair(i, j, p, pos, vel, omega, radius, mass, mat,
                                                       kn, kt, mu, pn, pt, dt, hist)
                     if act:
                         ncon += 1
+                        if ov > ovmax:
+                            ovmax = ov
                         fxi += fx
                         fyi += fy
                         if j < hi:
@@ -444,6 +450,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
             acc[b, 1] = ddis
             acc[b, 2] = fdis
             acc[b, 3] = ncon
+            acc[b, 4] = ovmax
         # halo reduction: serial over blocks (block b's halo overlaps block b+1.. rows)
         n = pos.shape[0]
         for b in range(nb):
@@ -457,7 +464,7 @@ def make_contact_kernel(normal, damping, tangential, parallel, one_class=False, 
                 if TANG:
                     moment[j] += halo[b, k, 2]
         s = acc.sum(axis=0)
-        return s[0], s[1], s[2], int(s[3])
+        return s[0], s[1], s[2], int(s[3]), acc[:, 4].max()
 
     return kernel_par
 

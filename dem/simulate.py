@@ -20,7 +20,9 @@ One step n (t = n dt), inside `advance` (no Python in the loop):
     1. rebuild the Verlet lists if any disc moved more than skin/2 since the last build
        (history carried over by a sorted-key merge), 2. zero force/moment, 3. contacts,
     4. walls, 5. extra parts, 6. loads, 7. leapfrog update (half kick on step 0),
-    8. NaN/Inf sentinel on the displacement (every step, it is free there).
+    8. NaN/Inf sentinel on the displacement (every step, it is free there); with
+       System.max_overlap > 0 a contact overlap beyond that fraction of the pair's mean
+       radius stops the run too (a penalty contact that gave way: discs passing through).
 Energies, probes and snapshots are taken from Python at output steps only; every
 `sort_every` steps (at an output/chunk boundary) the discs are re-ordered by cell for
 memory locality (as LAMMPS' atom sort) and the lists rebuilt.
@@ -80,7 +82,7 @@ from .walls import Walls, build_wall_list, make_wall_kernel
 PROBE_QUANTITIES = ("x", "y", "ux", "uy", "vx", "vy")
 
 # acc slots shared between the compiled loop and the ledger
-A_DAMP, A_FRIC, A_WALLW, A_EXT, A_PDIS, A_SPRING, A_PEL, A_WLAST, A_NCON, A_NWCON, A_REBUILD, A_WFIRST = range(12)
+A_DAMP, A_FRIC, A_WALLW, A_EXT, A_PDIS, A_SPRING, A_PEL, A_WLAST, A_NCON, A_NWCON, A_REBUILD, A_WFIRST, A_OVMAX = range(13)
 
 
 @dataclass
@@ -121,7 +123,7 @@ class Result:
 @njit(cache=True)
 def _no_contacts(pos, vel, omega, radius, mass, mat, force, moment, start, nbr, hist,
                  kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released):
-    return 0.0, 0.0, 0.0, 0
+    return 0.0, 0.0, 0.0, 0, 0.0
 
 
 @njit(cache=True)
@@ -199,7 +201,7 @@ def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads
                 force, moment, start, nbr, hist, blocks, halo,
                 wstart, widx, whist, ends, wvel, wmat, caps, wspeed,
                 kn, kt, mu, pn, pt, lp, lvec, lgroup, ltimes, lvalues,
-                gx, gy, skin, xb, tbuild, maxd2, acc, pdata, xpairs, xflag, released, pflag):
+                gx, gy, skin, xb, tbuild, maxd2, acc, pdata, xpairs, xflag, released, pflag, max_overlap):
         n = pos.shape[0]
         S = ends.shape[0]
         nb = blocks.shape[0] - 1
@@ -242,12 +244,18 @@ def make_stepper(normal, damping, tangential, has_contacts, has_walls, has_loads
             spring = 0.0
             if HAS_CONTACTS:
                 if start[n] > 0:     # an intact bonded body's list is empty: no kernel call at all
-                    e, dd, fr, nc = contact_k(pos, vel, omega, radius, mass, mat, force, moment, start, nbr,
-                                              hist, kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
+                    e, dd, fr, nc, ov = contact_k(pos, vel, omega, radius, mass, mat, force, moment, start, nbr,
+                                                  hist, kn, kt, mu, pn, pt, dt, blocks, halo, pflag, released)
                     spring += e
                     acc[A_DAMP] += dd
                     acc[A_FRIC] += fr
                     acc[A_NCON] = nc
+                    if ov > acc[A_OVMAX]:
+                        acc[A_OVMAX] = ov
+                        if max_overlap > 0.0 and ov > max_overlap:
+                            status = 2      # discs pushed into each other: the contact spring gave way
+                            bad = k
+                            break
                 else:
                     acc[A_NCON] = 0
             if HAS_WALLS:
@@ -459,7 +467,7 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
     R.pflag = np.zeros(0, dtype=np.int64)
     R.tbuild = 0.0
     R.maxd2 = 0.0
-    R.acc = np.zeros(12)
+    R.acc = np.zeros(13)
     R.acc[A_REBUILD] = -1.0   # forces a build on the first step
     cell = 2.0 * float(st.radius.max()) + skin if n else 1.0
     R.sorts = 0
@@ -536,7 +544,12 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
             R.wstart, R.widx, R.whist, R.ends, R.wvel, R.wmat, R.caps, wspeed,
             kn, kt, mu, pn, pt, R.lp, R.lvec, R.lgroup, R.ltimes, R.lvalues,
             gx, gy, skin, R.xb, R.tbuild, R.maxd2, R.acc, _nest(R.pdatas), R.xpairs, R.xflag, R.released,
-            R.pflag)
+            R.pflag, float(system.max_overlap))
+        if status == 2:
+            raise DemInstabilityError(
+                f"discs interpenetrate: a contact overlap reached {R.acc[A_OVMAX]:.3g} x the pair's mean radius "
+                f"(bound {system.max_overlap:g}) at t={bad * dt:.6g} s (step {bad}); the contact spring cannot "
+                f"hold this load: reduce the load, or use stiffer contacts")
         if status:
             raise DemInstabilityError(
                 f"unstable: non-finite or exploding position at t={bad * dt:.6g} s (step {bad}); "
@@ -632,6 +645,7 @@ def simulate(system: System, t_end: float, *, dt=None, dt_factor=0.1, output_eve
             times=np.array(times), energy=energy, probes=probe_arr, probe_particles=probes, snapshots=snaps,
             state=final,
             counts=dict(steps=steps_done, rebuilds=int(R.acc[A_REBUILD]), sorts=R.sorts,
+                        max_overlap=float(R.acc[A_OVMAX]),
                         contacts=np.array(ncons), wall_contacts=np.array(nwcons), particles=n),
             timings=dict(setup=t_setup, jit=t_jit, loop=t_loop, output=t_out),
             dt=dt, critical_dt=t_cr,

@@ -298,6 +298,8 @@ class System:
                handles contact itself)
     exclusion: ContactExclusion or None: pairs that get no contact while joined (the
                intact bonds of a bonded body, see dem.bonded.contact_exclusion)
+    max_overlap: a disc-disc overlap beyond this fraction of the pair's mean radius stops
+               the run (DemInstabilityError; 0 = never): discs would pass through
     """
 
     particles: ParticleState
@@ -309,3 +311,4 @@ class System:
     parts: tuple = ()
     contacts: bool = True
     exclusion: ContactExclusion | None = None
+    max_overlap: float = 0.0

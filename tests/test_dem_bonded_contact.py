@@ -83,7 +83,8 @@ def test_broken_bond_pair_repels_as_contact():
     of order (w dt)^2 / 10 in the rebound speed: 1.03e-3 measured at w dt = 0.1, tolerance
     5e-3 v0) and the largest overlap is v0 sqrt(2 m / kn) (half-sine
     of the pair's relative motion, m_eff = m/2, relative speed 2 v0; tolerance 2%: the output
-    sampling of the closest approach). The bond part adds nothing (broken_contact=False): with
+    sampling of the closest approach; the stepper's own record of the largest overlap agrees,
+    and a max_overlap bound below it stops the run). The bond part adds nothing (broken_contact=False): with
     contact off the discs pass through each other with unchanged velocities (exactly)."""
     v0 = 0.1
     st, part = _pair(0.2 * R, v0, broken=True)
@@ -100,6 +101,14 @@ def test_broken_bond_pair_repels_as_contact():
         gaps.append(np.hypot(*(s.position[1] - s.position[0])) - 2 * R)
     assert np.allclose(res.state.velocity[:, 0], [-v0, v0], rtol=5e-3)
     assert abs(-min(gaps) / (v0 * math.sqrt(2 * m / KN)) - 1) < 0.02
+    assert abs(res.counts["max_overlap"] / (-min(gaps) / R) - 1) < 0.02
+    # a bound below that overlap (0.0014 R) stops the run: contact gave way (exit 3 in compare)
+    part.reset()
+    part.data[14][0] = 1
+    tight = System(particles=st, parts=(part.force_part,), materials=(Material(kn=KN),),
+                   exclusion=contact_exclusion(part), max_overlap=0.001)
+    with pytest.raises(dem.DemInstabilityError, match="interpenetrate"):
+        dem.simulate(tight, t_end, dt=dt, output_every=t_end / 10, energy_tolerance=0.0)
     part.reset()
     part.data[14][0] = 1
     off = System(particles=st, parts=(part.force_part,), contacts=False)

@@ -143,7 +143,8 @@ def continuum_system(scene: Scene):
         parts.append(dem_control.make_mass_damping_part(particles.mass, damping_c))
     system = dem.System(particles=particles, gravity=gravity, loads=loads, parts=tuple(parts),
                         materials=materials, contacts=contact["on"],
-                        exclusion=dem.bonded.contact_exclusion(part) if contact["on"] else None)
+                        exclusion=dem.bonded.contact_exclusion(part) if contact["on"] else None,
+                        max_overlap=INTERPENETRATION_BOUND if contact["on"] else 0.0)
     meta = {
         "resolution": {"particles": int(n), "radius": scene.dem.radius, "bonds": int(bonds.m),
                        "packing": pack.meta()},
@@ -378,6 +379,7 @@ class ContinuumPost:
         loc = stz.locate_points(self.mesh, self.points) if len(self.points) else None
         snaps = res.snapshots
         w.meta["self_contact"] = self.unjoined_gaps(snaps)
+        w.meta["self_contact"]["max_contact_overlap_R"] = res.counts.get("max_overlap")   # at every step
         T, P = len(snaps), len(self.probes)
         vals = {q: np.zeros((T, P)) for q in ("ux", "uy", "sxx", "syy", "sxy")}
         G = len(self.grid)
