@@ -207,3 +207,34 @@ def test_folding_s_beam_contacts_instead_of_passing_through(tmp_path):
         gaps[on] = meta["self_contact"]
     assert gaps[True]["min_gap_R"] > -0.5 and not gaps[True]["interpenetrated"], gaps[True]
     assert gaps[False]["min_gap_R"] < -0.5 and gaps[False]["interpenetrated"], gaps[False]
+
+
+@pytest.mark.slow
+def test_parallel_contact_kernel_keeps_the_exclusion():
+    """(d') The same with the parallel kernels (2 threads, forced on this small block; the
+    parallel stepper is compiled per process, hence slow): the compressed intact lattice
+    re-ordered every 7 steps matches the contact-free parallel run exactly (reference: that
+    run; tolerance 0: no contact force is ever added) and counts no contact, with and
+    without breakable bonds; the broken pair bounces (tolerance as in (a))."""
+    kw = dict(sort_every=7, energy_tolerance=0.0, threads=2, parallel_min_particles=0)
+    for fracture in (False, True):
+        st, b, part = block(compress=1e-3, fracture=fracture)
+        dt = 0.05 * 2 * math.sqrt(st.mass.min() / (6 * KN))
+        base = System(particles=st, gravity=(0.0, -9.81), parts=(part.force_part,), contacts=False)
+        ref = dem.simulate(base, 200 * dt, dt=dt, output_every=50 * dt, **kw)
+        part.reset()
+        system = System(particles=st, gravity=(0.0, -9.81), parts=(part.force_part,),
+                        materials=(Material(kn=KN),), exclusion=contact_exclusion(part))
+        res = dem.simulate(system, 200 * dt, dt=dt, output_every=50 * dt, **kw)
+        assert res.model["threads"] == 2
+        assert np.array_equal(res.state.position, ref.state.position)
+        assert np.all(res.counts["contacts"] == 0)
+    v0 = 0.1
+    st, part = _pair(0.2 * R, v0, broken=True)
+    m = st.mass[0]
+    dt = 0.05 * 2 * math.sqrt(0.5 * m / KN)
+    t_end = 0.2 * R / (2 * v0) + 4 * math.pi * math.sqrt(0.5 * m / KN)
+    on = System(particles=st, parts=(part.force_part,), materials=(Material(kn=KN),),
+                exclusion=contact_exclusion(part))
+    res = dem.simulate(on, t_end, dt=dt, output_every=t_end / 10, **kw)
+    assert np.allclose(res.state.velocity[:, 0], [-v0, v0], rtol=5e-3)
