@@ -12,7 +12,9 @@ whose unjoined discs passed into each other (meta `self_contact.min_gap_R` below
 -INTERPENETRATION_BOUND, compare.runners.dem_continuum: a disc inside a hexagonal
 lattice overlaps a neighbour by at least 0.85 R, contact keeps overlaps at a few % of R),
 is reported as `violation` — the one outcome that must never happen, and what the tests
-look for.
+look for. (With contact on, a contact overlap beyond the same bound stops the run at once,
+exit 3 "discs interpenetrate" — the s-beam under gravity x 1000 ends so — so a violation
+of this kind means contact was off or missed a pair.)
 
 Very large rotations: a sweep of a scene on the s-beam geometry (meshes/s_beam.geo) adds
 the case "fold onto itself": the scene run on to FOLD_END = 2 s, when the upper half-ring
