@@ -187,7 +187,8 @@ _KERNELS = {}
 
 
 def _make_kernel(plasticity, fracture, parallel, bending, broken_contact=True):
-    key = (plasticity, fracture, parallel, bending, broken_contact and fracture)
+    # broken_contact only matters with fracture; the default keeps the 4-entry key
+    key = (plasticity, fracture, parallel, bending) + (("no-broken-contact",) if fracture and not broken_contact else ())
     if key in _KERNELS:
         return _KERNELS[key]
     step = make_bond_step(fracture, plasticity == "reduced-stiffness", parallel, bending, broken_contact)
