@@ -103,14 +103,16 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
                    every: int = 10, fracture: str = "none", tensile_strength: float = 0.0,
                    fracture_energy: float = 0.0, shear_strength: float = 0.0, shear_friction: float = 0.0,
                    crack_area_factor: float = CRACK_AREA_FACTOR, threads: int = 1,
-                   max_stiffness: float = 0.0) -> BondedPart:
+                   max_stiffness: float = 0.0, fracture_width=None) -> BondedPart:
     """Compose the bond part.
 
     bonds: dem.bonds.Bonds; n: number of discs. mesh: the virtual mesh (dem.stress), needed
     for plasticity. E (Pa), nu: continuum constants (plasticity's stress). every: steps
     between plasticity updates. Fracture: tensile_strength f_t (Pa), fracture_energy Gf
     (J/m^2), shear_strength c (Pa, 0 = no shear rupture), shear_friction mu_f,
-    crack_area_factor kappa (dem.fracture). threads > 1: the parallel kernel, its work
+    crack_area_factor kappa (dem.fracture); fracture_width (M,) m, in the order of `bonds`:
+    the section w of sigma_n = N / w (default bonds.width = R_i + R_j; mesh packings pass
+    dem.lattice.mesh_bond_stiffness's section; contact keeps R_i + R_j). threads > 1: the parallel kernel, its work
     split into that many disc ranges. max_stiffness (N/m): for ForcePart.max_stiffness (see
     dem.lattice.max_stiffness_equivalent). Bonds that all have ks = 0 compile a kernel
     without the bending terms.
@@ -134,8 +136,11 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
     snap = np.zeros(0, dtype=np.int64)
     if fracture == "softening":
         area = bond_crack_area(bonds.area_share, bonds.rest_length, crack_area_factor)
-        u0, uf = softening_openings(bonds.kn, bonds.width, area, tensile_strength, fracture_energy)
-        snap = check_softening(bonds.kn, bonds.width, area, tensile_strength, fracture_energy)
+        w = bonds.width if fracture_width is None else np.asarray(fracture_width, dtype=np.float64)
+        if w.shape != (M,) or not np.all(w > 0):
+            raise DemInputError(f"fracture_width must be ({M},) positive widths, got shape {w.shape}")
+        u0, uf = softening_openings(bonds.kn, w, area, tensile_strength, fracture_energy)
+        snap = check_softening(bonds.kn, w, area, tensile_strength, fracture_energy)
     else:
         u0, uf = f8(0), f8(0)
     if not (shear_strength >= 0 and shear_friction >= 0):

@@ -1,4 +1,4 @@
-"""Loading control and global damping as ForceParts of the core stepper (dem.simulate).
+"""Loading control and damping as ForceParts of the core stepper (dem.simulate).
 
 Two parts for quasi-static runs of bonded continua, both plain njit kernels over arrays
 (the `ForcePart` extension point of dem.state; they are chained after the bonds):
@@ -7,6 +7,15 @@ mass-proportional damping  `make_mass_damping_part(mass, c)`
     f_i = -c m_i v_i on every disc (c in 1/s; a damping ratio zeta of the mode of
     circular frequency w is c = 2 zeta w). v is the leapfrog half-step velocity
     v(t - dt/2); the dissipation of the step is booked as c m v . v dt (>= 0).
+
+local (non-viscous) damping  `make_local_damping_part(alpha)`
+    Cundall's local damping (Cundall 1987; PFC's default, alpha = 0.7): every force and
+    moment component opposes its own velocity with alpha times its magnitude,
+    f_i -= alpha |f_i| sign(v_i). It damps every frequency alike (mass damping c m v only
+    the low ones), so a crack in a brittle lattice advances as fast as the stresses
+    relax, not as a dynamic run: its path follows the quasi-static stress field. It
+    acts on the sum of the parts chained BEFORE it (bonds, lever): chain it last.
+    Dissipation of the step: alpha |f_i| |v_i| dt (>= 0).
 
 lever (loading-beam) control  `make_lever_part(groups, weights, ..., control=...)`
     The loading of a statically determinate loading beam driven by a testing machine
@@ -72,6 +81,33 @@ def make_mass_damping_part(mass, c: float) -> ForcePart:
     m = np.ascontiguousarray(np.asarray(mass, dtype=np.float64))
     return ForcePart(kernel=mass_damping_kernel, data=(m, c), particle_data_fields=(0,),
                      max_stiffness=0.0, name="mass-damping")
+
+
+@njit(cache=True)
+def local_damping_kernel(pos, vel, rot, omega, force, moment, t, dt, data):
+    (alpha,) = data
+    diss = 0.0
+    for i in range(pos.shape[0]):
+        for c in range(2):
+            v = vel[i, c]
+            if v != 0.0:
+                f = alpha * abs(force[i, c])
+                force[i, c] -= f if v > 0.0 else -f
+                diss += f * abs(v) * dt
+        w = omega[i]
+        if w != 0.0:
+            m = alpha * abs(moment[i])
+            moment[i] -= m if w > 0.0 else -m
+            diss += m * abs(w) * dt
+    return 0.0, diss
+
+
+def make_local_damping_part(alpha: float) -> ForcePart:
+    """ForcePart of Cundall's local damping, coefficient alpha in [0, 1) (module docstring)."""
+    alpha = float(alpha)
+    if not (0.0 <= alpha < 1.0):
+        raise DemInputError(f"local damping coefficient must be in [0, 1), got {alpha}")
+    return ForcePart(kernel=local_damping_kernel, data=(alpha,), max_stiffness=0.0, name="local-damping")
 
 
 # ----------------------------------------------------------------------------- lever

@@ -248,3 +248,38 @@ def calibrate_families(bonds: Bonds, cell_area: float, E: float, nu: float,
     if not np.all(kf > 0):
         raise DemInputError("lattice calibration gave a non-positive stiffness: lattice too distorted")
     return kf[inv]
+
+
+def mesh_bond_stiffness(position, pairs, triangles, kn_hex: float, ks_hex: float):
+    """Per-bond (kn, ks, section) for discs at the nodes of a triangulation (mesh packings).
+
+    The hexagonal-lattice model (kn_hex, ks_hex: Griffiths-Mustoe or Tavarez-Plesha, N/m)
+    generalised to an irregular network by the dual-cell rule of the rigid-body-spring
+    lattices (Bolander & Saito 1998; Schlangen & Garboczi 1997): a bond's stiffness is
+    proportional to its share of the cross-section over its length,
+        kn_b = kn_hex sqrt(3) h_b / L_b,   ks_b = (ks_hex / kn_hex) kn_b,
+    with h_b = 2 V_b / L_b the bond's dual section, V_b its share of the body area (one
+    third of each adjacent triangle; 2 V_b / L_b is the sum of the distances from the
+    adjacent triangles' centroids to the bond). On the regular hexagonal lattice
+    h_b = L_b / sqrt(3), so kn_b = kn_hex exactly. Under a uniform strain each bond then
+    stores E' V_b (eps_nn^2 + (ks/kn) eps_nt^2) / 2 (E' = kn_hex sqrt(3), the lattice's
+    axial modulus), so every triangle carries its own area's energy and the network is
+    isotropic on average over edge orientations; the non-affine relaxation of the disorder
+    makes it a few % softer (tests/test_notched_beam.py measures E and nu in a
+    homogeneous test of the notched beam's own packing).
+    section (M,) m: sqrt(3) h_b, the width of the hexagonal bond of the same L and kn
+    (2 R there): the fracture section (dem.fracture), so that every bond initiates at the
+    same axial strain, sqrt(3) f_t / E', whatever its length or orientation.
+    position (N, 2) m; pairs (M, 2); triangles (T, 3): the mesh (dem.packing.mesh_packing).
+    """
+    from .bonds import bond_area_share
+
+    x = np.asarray(position, dtype=np.float64)
+    p = np.asarray(pairs, dtype=np.int64)
+    L = np.linalg.norm(x[p[:, 1]] - x[p[:, 0]], axis=1)
+    share = bond_area_share(p, triangles, x)
+    if not np.all(share > 0):
+        raise DemInputError("mesh_bond_stiffness: a bond is not an edge of any triangle")
+    h = 2.0 * share / L
+    kn = kn_hex * math.sqrt(3.0) * h / L
+    return kn, (ks_hex / kn_hex) * kn, math.sqrt(3.0) * h

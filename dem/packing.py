@@ -54,6 +54,8 @@ class Packing:
         triangulation's area).
     bonds: (M, 2) int64 for mesh packings (the mesh edges), None for lattices (find them
         with dem.bonds.find_bonds).
+    triangles: (T, 3) int64 for mesh packings (the mesh's triangles, counter-clockwise,
+        in the packing's numbering), None for lattices.
     """
 
     position: np.ndarray
@@ -66,6 +68,7 @@ class Packing:
     represented_size: tuple = (0.0, 0.0)
     represented_area: float = 0.0
     bonds: np.ndarray | None = None
+    triangles: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -201,7 +204,9 @@ def mesh_packing(nodes, triangles, radius_factor: float = 0.5) -> Packing:
     triangles; gmsh's size field grades the edge lengths). The radius of disc i is
     radius_factor x its shortest edge, so R_i + R_j <= |x_i - x_j| on every edge for
     radius_factor <= 0.5 (no initial overlap). Nodes used by no triangle are dropped.
-    Returns a Packing with `bonds` (M, 2) = the mesh edges in the new numbering.
+    Returns a Packing with `bonds` (M, 2) = the mesh edges and `triangles` (T, 3) (made
+    counter-clockwise) in the new numbering. Bond stiffness for such a packing:
+    dem.lattice.mesh_bond_stiffness.
     """
     x = np.asarray(nodes, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] not in (2, 3):
@@ -227,9 +232,11 @@ def mesh_packing(nodes, triangles, radius_factor: float = 0.5) -> Packing:
     np.minimum.at(shortest, e[:, 0], length)
     np.minimum.at(shortest, e[:, 1], length)
     a, b, c = x[t[:, 0]], x[t[:, 1]], x[t[:, 2]]
-    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    t = np.where((cross < 0)[:, None], t[:, [0, 2, 1]], t)
     return Packing(position=x, radius=radius_factor * shortest, kind="mesh",
-                   represented_area=float(area.sum()), bonds=e)
+                   represented_area=float(0.5 * np.abs(cross).sum()), bonds=e,
+                   triangles=np.ascontiguousarray(t))
 
 
 def particles_near_segments(position, radius, segments, distance_factor: float = 1.0,

@@ -114,6 +114,13 @@ Field[1].YMax = 2 * H;
 Field[1].Thickness = crack_zone / 2;
 Background Field = 1;
 
+// Delaunay (5), not gmsh's default Frontal-Delaunay (6): the frontal algorithm fills the
+// uniform crack zone with a nearly regular triangular lattice aligned with the faces (bond
+// directions peaked at 0, 60 and 120 degrees, measured), which would carry the regular
+// lattice's bias into the `mesh` DEM packing; Delaunay's edges are spread evenly over the
+// orientations (tests/test_notched_beam.py checks the spread).
+Mesh.Algorithm = 5;
+
 Physical Curve("load_inner") = {14};
 Physical Curve("load_outer") = {8};
 Physical Curve("support_inner") = {4};

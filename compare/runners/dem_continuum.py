@@ -51,6 +51,65 @@ def build_packing(scene: Scene, polygons):
                               fit="spacing" if d.lattice_angle == 0 else "none")
 
 
+def packing_mesh(pack):
+    """The virtual mesh (dem.stress) of a packing: a mesh packing's own triangles (its bonds
+    are their edges, so stress recovery and the bonds' area shares see the same cells), or
+    the Delaunay mesh of a lattice's centres without the triangles that span gaps."""
+    import dem.stress as stz
+
+    R = pack.radius
+    if pack.triangles is None:
+        return stz.virtual_mesh(pack.position, R, BOND_TOLERANCE * float(R.min()))
+    X = np.ascontiguousarray(pack.position)
+    tri = pack.triangles
+    a, b, c = X[tri[:, 0]], X[tri[:, 1]], X[tri[:, 2]]
+    Dm = np.stack([np.column_stack([b[:, 0] - a[:, 0], c[:, 0] - a[:, 0]]),
+                   np.column_stack([b[:, 1] - a[:, 1], c[:, 1] - a[:, 1]])], axis=1)
+    return stz.VirtualMesh(reference=X, triangles=np.ascontiguousarray(tri),
+                           Dm_inv=np.ascontiguousarray(np.linalg.inv(Dm)), area=0.5 * np.abs(np.linalg.det(Dm)))
+
+
+def calibrate_packing(pack, bonds, kn, ks, E, nu, mesh):
+    """(bonds, fracture_width or None): per-bond stiffness so that the packing has E and nu.
+
+    Fitted lattices: one kn per direction family (dem.lattice.calibrate_families). Mesh
+    packings: the dual-cell rule kn_b = kn sqrt(3) h_b / L_b (dem.lattice.mesh_bond_stiffness),
+    with the fracture section that gives every bond the same initiation strain."""
+    import dem.bonds as bd
+    import dem.lattice as lt
+
+    R = pack.radius
+    if pack.kind == "mesh":
+        kn_b, ks_b, section = lt.mesh_bond_stiffness(pack.position, bonds.pairs, pack.triangles, kn, ks)
+        # kn_b follows the bonds' own order (make_bonds sorts its pairs): rebuild from those
+        return bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks_b, triangles=mesh.triangles), section
+    if pack.spacing[0] > 0:
+        kn_b = lt.calibrate_families(bonds, pack.spacing[0] * pack.spacing[1], E, nu)
+        return bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks, triangles=mesh.triangles), None
+    return bonds, None
+
+
+def _elastic_platens(scene: Scene, pack, bonds, fracture_width):
+    """Fracture widths with the bonds near the platens made unbreakable (width inf: the
+    initiation opening f_t w / kn is never reached). The supports and loaded groups are
+    steel platens in the experiments (Schlangen 1993) and concrete's compressive strength
+    (~10 f_t) keeps them from crushing; a tension-only lattice would split under them."""
+    import dem.packing as pk
+    from .. import geometry
+
+    params = dict(scene.geometry.parameters)
+    groups = [s.group for s in scene.supports] + list(scene.loads.lever.groups if scene.loads.lever else ())
+    groups += [p.group for p in scene.loads.point if p.group is not None]
+    mid = 0.5 * (pack.position[bonds.pairs[:, 0]] + pack.position[bonds.pairs[:, 1]])
+    near = np.zeros(bonds.m, dtype=bool)
+    for g in groups:
+        segs = geometry.curve_segments(scene.geometry.file, params, group=g)
+        near[pk.particles_near_segments(mid, scene.dem.elastic_platens, segs)] = True
+    w = (bonds.width if fracture_width is None else np.asarray(fracture_width, float)).copy()
+    w[near] = np.inf
+    return w
+
+
 def continuum_system(scene: Scene):
     import dem
     import dem.bonded
@@ -72,12 +131,11 @@ def continuum_system(scene: Scene):
             pairs = pack.bonds
         else:
             pairs = bd.find_bonds(pack.position, R, BOND_TOLERANCE * float(R.min()))
-        mesh = stz.virtual_mesh(pack.position, R, BOND_TOLERANCE * float(R.min()))
+        mesh = packing_mesh(pack)
         bonds = bd.make_bonds(pack.position, R, pairs, kn, ks, triangles=mesh.triangles)
-        if pack.kind != "mesh" and pack.spacing[0] > 0:
-            kn_b = lt.calibrate_families(bonds, pack.spacing[0] * pack.spacing[1], m.E, m.nu)
-            # kn_b follows the bonds' own order (make_bonds sorts its pairs): rebuild from those
-            bonds = bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks, triangles=mesh.triangles)
+        bonds, fracture_width = calibrate_packing(pack, bonds, kn, ks, m.E, m.nu, mesh)
+        if scene.dem.elastic_platens > 0 and m.tensile_strength > 0:
+            fracture_width = _elastic_platens(scene, pack, bonds, fracture_width)
         if scene.dem.regions:
             # a second material: the bonds of each region carry its stiffness (E_region / E)
             mid = 0.5 * (pack.position[bonds.pairs[:, 0]] + pack.position[bonds.pairs[:, 1]])
@@ -118,7 +176,7 @@ def continuum_system(scene: Scene):
             bonds, n, mesh=mesh if plasticity != "none" else None, E=m.E, nu=m.nu, plasticity=plasticity,
             yield_stress=m.yield_stress or 0.0, hardening=m.hardening, fracture=fracture,
             tensile_strength=m.tensile_strength, fracture_energy=m.fracture_energy,
-            threads=scene.dem.threads, max_stiffness=kmax)
+            threads=scene.dem.threads, max_stiffness=kmax, fracture_width=fracture_width)
     except dem.DemInputError as exc:
         raise InputError(f"dem: {exc}") from None
     parts = [part.force_part]
@@ -131,6 +189,8 @@ def continuum_system(scene: Scene):
         w1 = first_frequency(K, particles.mass, particles.inertia, fixed)
         damping_c = 2.0 * scene.dem.damping * w1
         parts.append(dem_control.make_mass_damping_part(particles.mass, damping_c))
+    if scene.dem.local_damping > 0:
+        parts.append(dem_control.make_local_damping_part(scene.dem.local_damping))  # last: damps the sum
     system = dem.System(particles=particles, gravity=gravity, loads=loads, parts=tuple(parts),
                         contacts=False)
     meta = {
@@ -144,7 +204,7 @@ def continuum_system(scene: Scene):
                           "critical_dt_assembled": 2.0 * math.sqrt(float(particles.mass.min()) / kmax) if kmax > 0 else None,
                           "critical_dt_gershgorin": 2.0 * math.sqrt(float(particles.mass.min()) / k_bound) if k_bound > 0 else None,
                           "critical_dt_method": "lanczos" if n <= EXACT_DT_LIMIT else "gershgorin",
-                          "damping": {"ratio": scene.dem.damping, "first_frequency": w1, "mass_coefficient": damping_c}},
+                          "damping": {"ratio": scene.dem.damping, "local": scene.dem.local_damping, "first_frequency": w1, "mass_coefficient": damping_c}},
     }
     post = ContinuumPost(scene, pack, mesh, part, particles, lever=lever, stiffness=K)
     return system, [], meta, post
@@ -352,8 +412,9 @@ class ContinuumPost:
                                   "first_break": float(np.min(log["time"])) if len(log["time"]) else None}
             notch = _notch(self.scene)
             if notch is not None:
-                half_width = 0.5 * self.part.bonds.width[log["bond"]]
-                w.meta["fracture"]["crack"] = crack_metrics(log, notch[0], notch[1], half_width, bbox=notch[2])
+                # the packing's spacing near the crack (2 R on a lattice; mesh discs are smaller)
+                half_length = 0.5 * self.part.bonds.rest_length[log["bond"]]
+                w.meta["fracture"]["crack"] = crack_metrics(log, notch[0], notch[1], half_length, bbox=notch[2])
 
 
 def _notch(scene: Scene):
@@ -387,7 +448,7 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
 
     Main crack: the cluster of broken-bond midpoints (linked when closer than 3 R, R the
     median radius of the discs of the broken bonds) that holds the broken bond nearest the
-    notch tip (radius: (B,) half widths (R_i + R_j) / 2 of the broken bonds, m).
+    notch tip (radius: (B,) half lengths L_b / 2 of the broken bonds, m: R on a lattice).
     start: its earliest bond; end: its point farthest from the tip; kink angle:
     direction of the least-squares line through the tip and the cluster's points at
     2 R .. kink_length x ligament from it, counter-clockwise from the notch axis in degrees
