@@ -1,0 +1,249 @@
+"""notched-beam (thesis 5.6.5): Schlangen's (1993) single-edge-notched beam in four-point
+shear, its DEM packings and its crack path (issue 5).
+
+Reference for the path: Schlangen (1993, PhD thesis TU Delft; Heron 38(2)) and the lattice
+simulations of Schlangen & Garboczi (1997, Eng. Fract. Mech. 57:319-332): the crack starts at
+the notch, leaves it inclined toward the inner support (a shear-loaded notch kinks toward
++x here: the left part is pushed down) and curves to the bottom face beyond the inner
+support (x > 0.245 m, the support platen spans 0.235..0.245 m). Schlangen & Garboczi showed
+that a regular lattice draws the crack along its lines and that a random one does not;
+the tests below state which of these properties each packing shows, as measured.
+
+Numbers in the docstrings were measured on this machine (numba 0.60, 2 cores).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from compare.scene import load_scene
+
+SUPPORT_INNER = (0.235, 0.245)   # x range of the inner support platen (meshes/notched_beam.geo)
+NOTCH_TIP = (0.22, 0.08)
+
+
+@pytest.fixture(scope="module")
+def cli_module():
+    from conftest import femdem
+
+    return femdem
+
+
+def _mesh_packing(scene):
+    """The scene's packing, bonds and fracture section through the run's own code path."""
+    import dem.bonds as bd
+    from compare.runners.dem_continuum import _polygons, build_packing, calibrate_packing, packing_mesh
+
+    m = scene.material
+    pack = build_packing(scene, _polygons(scene))
+    kn, ks = bd.bond_stiffness(scene.dem.bond_model, m.E, m.nu)
+    mesh = packing_mesh(pack)
+    bonds = bd.make_bonds(pack.position, pack.radius, pack.bonds, kn, ks, triangles=mesh.triangles)
+    bonds, section = calibrate_packing(pack, bonds, kn, ks, m.E, m.nu, mesh)
+    return pack, bonds, section, kn
+
+
+def test_notched_beam_packing_is_graded_and_without_preferred_directions():
+    """The default packing: discs at the nodes of the .geo's graded Delaunay triangulation.
+    Thesis: 3299 discs of four radii graded toward the crack zone; here 3211 (measured),
+    spacing 2.5 mm in the crack zone and 10 mm outside. Bond directions in the crack zone
+    (|x - 0.22| < 0.04 m), in 12 bins of 15 deg: gmsh's default Frontal-Delaunay put 30x
+    more bonds in the 0/60/120-deg bins than between them (663 vs 21 per 10-deg bin: a
+    regular lattice, measured); Delaunay spreads them within +-13% of the mean (measured).
+    Asserted: 3000..3600 discs; every bin within 25% of the mean (a hexagonal lattice has
+    three bins and nine empty ones, so this cannot pass for a lattice-like mesh)."""
+    scene = load_scene("notched-beam")
+    pack, bonds, _, _ = _mesh_packing(scene)
+    print("discs", pack.n, "bonds", bonds.m, "R", pack.radius.min(), pack.radius.max())
+    assert pack.kind == "mesh" and 3000 <= pack.n <= 3600
+    x = pack.position
+    mid = 0.5 * (x[bonds.pairs[:, 0]] + x[bonds.pairs[:, 1]])
+    zone = np.abs(mid[:, 0] - 0.22) < 0.04
+    ang = np.degrees(np.mod(bonds.rest_angle[zone], np.pi))
+    hist, _ = np.histogram(ang, bins=12, range=(0.0, 180.0))
+    print("bond directions per 15 deg", hist)
+    assert np.all(np.abs(hist / hist.mean() - 1.0) < 0.25), hist
+
+
+def test_mesh_bond_stiffness_reduces_to_griffiths_mustoe_on_the_regular_lattice():
+    """dem.lattice.mesh_bond_stiffness on a regular triangulation (the hexagonal lattice's
+    Delaunay mesh): every interior bond's kn must be the Griffiths-Mustoe kn (E = 10 MPa,
+    nu = 0.25: 9.238e6 N/m) and its fracture section 2 R, to round-off (1e-12): the dual-cell
+    rule generalises the thesis's lattice, it does not replace it."""
+    import dem.bonds as bd
+    import dem.lattice as lt
+    from dem.stress import virtual_mesh
+
+    E, nu, R = 10e6, 0.25, 0.01
+    kn, ks = bd.bond_stiffness("griffiths-mustoe", E, nu)
+    rows = []
+    for k in range(9):
+        for j in range(9):
+            rows.append(((j + 0.5 * (k % 2)) * 2 * R, k * math.sqrt(3) * R))
+    X = np.array(rows)
+    tri = virtual_mesh(X, R, 0.1 * R).triangles
+    pairs = np.unique(np.sort(np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    kn_b, ks_b, section = lt.mesh_bond_stiffness(X, pairs, tri, kn, ks)
+    mid = 0.5 * (X[pairs[:, 0]] + X[pairs[:, 1]])
+    interior = (mid[:, 0] > 3 * R) & (mid[:, 0] < 14 * R) & (mid[:, 1] > 2 * R) & (mid[:, 1] < 12 * R)
+    assert interior.sum() > 50
+    assert np.allclose(kn_b[interior], kn, rtol=1e-12)
+    assert np.allclose(ks_b[interior], ks, rtol=1e-12)
+    assert np.allclose(section[interior], 2 * R, rtol=1e-12)
+
+
+def test_notched_beam_mesh_packing_recovers_E_and_nu():
+    """Plane-strain uniaxial test (static K solve, dem.lattice) of the notched beam's own
+    mesh packing, with its dual-cell bond stiffness: the crack zone's block x 0.17..0.27,
+    y 0..0.075 m (below the notch; 1617 discs), ends held in x, one disc in y, the right end
+    displaced; E from the end force / height over the fitted interior strain (the middle
+    half), nu from the fitted lateral strain. Reference: the input E = 10 MPa, nu = 0.25.
+    Measured: E -3.4%, nu 0.254 (the disorder's non-affine relaxation softens a dual-cell
+    network a few %). Asserted: E within 5% (below that the calibration is a model choice,
+    not an error), nu within 0.02."""
+    import dem.bonds as bd
+    import dem.lattice as lt
+
+    scene = load_scene("notched-beam")
+    pack, bonds, _, _ = _mesh_packing(scene)
+    X = pack.position
+    x0, x1, y0, y1, grip = 0.17, 0.27, 0.0, 0.075, 0.0025
+    sel = (X[:, 0] >= x0) & (X[:, 0] <= x1) & (X[:, 1] >= y0) & (X[:, 1] <= y1)
+    idx = np.flatnonzero(sel)
+    new = -np.ones(pack.n, np.int64)
+    new[idx] = np.arange(idx.size)
+    keep = sel[bonds.pairs[:, 0]] & sel[bonds.pairs[:, 1]]
+    x = X[idx]
+    b = bd.make_bonds(x, pack.radius[idx], new[bonds.pairs[keep]], bonds.kn[keep], bonds.ks[keep])
+    n = x.shape[0]
+    K = lt.assemble_stiffness(b, n)
+    left, right = x[:, 0] < x0 + grip, x[:, 0] > x1 - grip
+    fixed = np.zeros((n, 3), bool)
+    fixed[left | right, 0] = True
+    fixed[np.argmin(np.where(left, x[:, 1], np.inf)), 1] = True
+    d0 = np.zeros((n, 3))
+    d0[right, 0] = 1e-5 * (x1 - x0)
+    d = lt.solve_static(K, np.zeros(3 * n), fixed, prescribed=d0.ravel()).reshape(n, 3)
+    F = (K @ d.ravel()).reshape(n, 3)[right, 0].sum()
+    W, H = x1 - x0, y1 - y0
+    core = (x[:, 0] > x0 + W / 4) & (x[:, 0] < x1 - W / 4) & (x[:, 1] > y0 + H / 5) & (x[:, 1] < y1 - H / 5)
+    G = lt.linear_fit_strain(x, d[:, :2], core)
+    Ep, nup = F / H / G[0, 0], -G[1, 1] / G[0, 0]
+    nu = nup / (1 + nup)
+    E = Ep * (1 - nu * nu)
+    print(f"discs {n}: E/E0 - 1 = {E / scene.material.E - 1:+.4f}, nu = {nu:.4f}")
+    assert abs(E / scene.material.E - 1) < 0.05
+    assert abs(nu - scene.material.nu) < 0.02
+
+
+def test_local_damping_opposes_velocity_and_dissipates():
+    """dem.control local damping (Cundall 1987): each component of the force is reduced by
+    alpha |f| against its velocity, and the step dissipates alpha |f| |v| dt (exact)."""
+    from dem.control import make_local_damping_part
+
+    part = make_local_damping_part(0.7)
+    pos = np.zeros((3, 2))
+    vel = np.array([[1.0, -2.0], [0.0, 3.0], [-1.0, 0.0]])
+    omega = np.array([2.0, 0.0, -1.0])
+    force = np.array([[10.0, 10.0], [5.0, -4.0], [-6.0, 1.0]])
+    moment = np.array([1.0, 2.0, 3.0])
+    f0, m0 = force.copy(), moment.copy()
+    e, diss = part.kernel(pos, vel, np.zeros(3), omega, force, moment, 0.0, 0.1, part.data)
+    expect = f0 - 0.7 * np.abs(f0) * np.sign(vel)
+    assert np.allclose(force, expect) and np.allclose(moment, m0 - 0.7 * np.abs(m0) * np.sign(omega))
+    assert e == 0.0
+    assert diss == pytest.approx(0.1 * 0.7 * (np.sum(np.abs(f0 * vel)) + np.sum(np.abs(m0 * omega))))
+
+
+# ----------------------------------------------------------------------------- runs
+def _run(cli, out, *sets):
+    r = cli("run", "notched-beam", "--method", "dem", "--out", out, *sets)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "meta.json").read_text())
+    with open(out / "fields" / "cracks.csv") as fh:
+        cracks = [(float(r["t"]), float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)]
+    with open(out / "energy.csv") as fh:
+        energy = [(float(r["t"]), float(r["kinetic"]), float(r["elastic"])) for r in csv.DictReader(fh)]
+    with open(out / "load_curve.csv") as fh:
+        curve = {k: np.array(v, float) for k, v in zip(("t", "force", "control"), zip(
+            *[(r["t"], r["force"], r["control"]) for r in csv.DictReader(fh)]))}
+    return meta, cracks, energy, curve
+
+
+def _report(label, meta):
+    c, lc = meta["fracture"]["crack"], meta["load_curve"]
+    print(f"{label}: discs {meta['resolution']['particles']}, start {c['start']} at {c['start_time']:.4f} s, "
+          f"end {c['end']} ({c['end_face']} gap {c['end_face_gap']:.4f} m), kink {c['kink_angle_deg']:.1f} deg, "
+          f"peak {lc['peak_force']:.1f} N/m at {lc['peak_time']:.3f} s, "
+          f"solve {meta['timing']['solve']:.1f} s")
+
+
+@pytest.mark.slow
+def test_notched_beam_crack_path(tmp_path, cli_module):
+    """The default notched-beam (graded Delaunay mesh packing, 3211 discs; CMSD servo with
+    local damping; Gf 0.5 mJ/m^2, nearly brittle; 0.25 s, ~35 s wall on one core).
+
+    Measured: the first bond breaks at the notch root's RIGHT corner (0.2218, 0.0789), 2.1 mm
+    from the root's centre, at 0.108 s (peak 67.8 N/m at 0.116 s); the crack leaves the notch
+    inclined toward the inner support, kink +19.7 deg (Schlangen & Garboczi's random lattice
+    and the experiment: inclined toward +x; the elastic principal-stress trajectory from
+    the root, measured in this run before the first break, runs 30 deg from the vertical),
+    and runs down to (0.2382, 0.0152), 15 mm above the inner support platen; a flexural crack
+    from the bottom face left of mid-span (x 0.21) then joins it. So the crack does NOT
+    reach the bottom face beyond the inner support (the acceptance's end point is open, see
+    the issue-5 note). The CMSD stays monotonic through the peak and the load falls to 31 N/m
+    (46%): the servo follows the softening branch that load-point control snapped through.
+    Asserted: start within 2 crack-zone spacings (5 mm) of the root's centre; kink between
+    +10 and +60 deg (inclined toward the inner support; a crack straight down, the softening
+    band of a ductile lattice (Gf 3 mJ/m^2: kink 0, measured), fails this); the main
+    crack reaches x > 0.235 m (the support platen's left edge) below mid-depth; quasi-static:
+    kinetic below 1% of elastic energy after the ramp (0.05 s) to the end; CMSD never
+    decreases after the peak and the end load is below 70% of the peak.
+    """
+    meta, cracks, energy, curve = _run(cli_module, tmp_path / "nb")
+    _report("mesh", meta)
+    c = meta["fracture"]["crack"]
+    assert c["start_distance"] < 0.005, c
+    assert 10.0 < c["kink_angle_deg"] < 60.0, c
+    deep_x = max(x for _, x, y in cracks if y < 0.05 and x < 0.3)
+    assert deep_x > SUPPORT_INNER[0], deep_x
+    assert max(k / e for t, k, e in energy if t > 0.05) < 0.01
+    k = int(np.argmax(curve["force"]))
+    assert np.all(np.diff(curve["control"][k:]) >= -1e-9 * curve["control"][k])
+    assert curve["force"][-1] < 0.7 * curve["force"][k]
+
+
+@pytest.mark.slow
+def test_notched_beam_hexagonal_lattice_bias(tmp_path, cli_module):
+    """The same beam on the regular hexagonal lattice (R = 2.5 mm, the thesis's coarsest
+    discs; --set dem.packing=hexagonal --set dem.radius=0.0025), at 0 deg (2019 discs) and
+    rotated 30 deg (2036 discs), same loading and material; 0.25 s.
+
+    Measured: 0 deg: the crack starts 6 mm below the root's right corner (0.2225, 0.0739)
+    at 0.129 s and runs along the lattice's row line 30 deg from the vertical (each broken
+    bond 2.5 mm right and 4.3 mm below the last) to (0.2425, 0.0391) by 0.25 s, kink +24.8,
+    peak 67.7 N/m. Rotated 30 deg: a bond family is vertical; after one bond on the notch's left face
+    (0.2124, 0.0856) at 0.121 s, the crack runs straight down
+    the vertical line x = 0.2168 (the root's LEFT corner) to (0.2211, 0.0056), left of the
+    inner support, kink -18.0, peak 86.3 N/m. The two lattices of one material give
+    opposite kinks: the path is the lattice's. Asserted: 0 deg kink within 6 deg of the row
+    line (30 deg); 30 deg: its first six broken bonds below the root on one vertical line
+    (within R / 4),
+    kink negative, end left of x = 0.225.
+    """
+    hexagonal = ("--set", "dem.packing=hexagonal", "--set", "dem.radius=0.0025")
+    meta, cracks, _, _ = _run(cli_module, tmp_path / "h0", *hexagonal)
+    _report("hexagonal 0 deg", meta)
+    c = meta["fracture"]["crack"]
+    assert abs(c["kink_angle_deg"] - 30.0) < 6.0, c
+    meta, cracks, _, _ = _run(cli_module, tmp_path / "h30", *hexagonal, "--set", "dem.lattice_angle=30")
+    _report("hexagonal 30 deg", meta)
+    c = meta["fracture"]["crack"]
+    xs = [x for _, x, y in cracks if y < NOTCH_TIP[1]][:6]
+    R = c["radius"]
+    assert max(xs) - min(xs) < 0.25 * R, cracks[:8]
+    assert c["kink_angle_deg"] < 0 and c["end"][0] < 0.225, c
