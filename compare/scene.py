@@ -231,7 +231,9 @@ class DemSettings:
     dt_factor: float | None = _field(None, check=open_interval(0.0, 10.0))
     damping: float = _field(0.0, check=closed_interval(0.0, 1.0))
     elastic_platens: float = _field(0.0, check=nonnegative,
-                                    doc="m; bonds within this distance of a support or loaded group never fracture (steel platens)")
+                                    doc="m; bonds within this distance of a loaded group never fracture (steel platens)")
+    elastic_supports: float = _field(0.0, check=nonnegative,
+                                     doc="m; bonds within this distance of a support group never fracture")
     local_damping: float = _field(0.0, check=closed_interval(0.0, 0.99),
                                   doc="Cundall's local damping coefficient alpha (dem.control): quasi-static crack growth")
     plasticity: str = _field("none", check=choices("none", "reduced-stiffness", "permanent-set"))

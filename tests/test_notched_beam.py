@@ -5,7 +5,7 @@ Reference for the path: Schlangen (1993, PhD thesis TU Delft; Heron 38(2)) and t
 simulations of Schlangen & Garboczi (1997, Eng. Fract. Mech. 57:319-332): the crack starts at
 the notch, leaves it inclined toward the inner support (a shear-loaded notch kinks toward
 +x here: the left part is pushed down) and curves to the bottom face beyond the inner
-support (x > 0.245 m, the support platen spans 0.235..0.245 m). Schlangen & Garboczi showed
+support (x > 0.245 m: the support platen spans 0.235..0.245 m, meshes/notched_beam.geo). Schlangen & Garboczi showed
 that a regular lattice draws the crack along its lines and that a random one does not;
 the tests below state which of these properties each packing shows, as measured.
 
@@ -22,7 +22,6 @@ import pytest
 
 from compare.scene import load_scene
 
-SUPPORT_INNER = (0.235, 0.245)   # x range of the inner support platen (meshes/notched_beam.geo)
 NOTCH_TIP = (0.22, 0.08)
 
 
@@ -177,7 +176,8 @@ def _run(cli, out, *sets):
 def _report(label, meta):
     c, lc = meta["fracture"]["crack"], meta["load_curve"]
     print(f"{label}: discs {meta['resolution']['particles']}, start {c['start']} at {c['start_time']:.4f} s, "
-          f"end {c['end']} ({c['end_face']} gap {c['end_face_gap']:.4f} m), kink {c['kink_angle_deg']:.1f} deg, "
+          f"end {c['end']} ({c['end_face']} gap {c['end_face_gap']:.4f} m), "
+          f"{c['opposite_face']} face reached at {c['opposite_face_reach']}, kink {c['kink_angle_deg']:.1f} deg, "
           f"peak {lc['peak_force']:.1f} N/m at {lc['peak_time']:.3f} s, "
           f"solve {meta['timing']['solve']:.1f} s")
 
@@ -185,32 +185,36 @@ def _report(label, meta):
 @pytest.mark.slow
 def test_notched_beam_crack_path(tmp_path, cli_module):
     """The default notched-beam (graded Delaunay mesh packing, 3211 discs; CMSD servo with
-    local damping; Gf 0.5 mJ/m^2, nearly brittle; 0.25 s, ~35 s wall on one core).
+    local damping; Gf 0.5 mJ/m^2, nearly brittle; bonds within 15 mm of the platens
+    elastic; 0.25 s, ~25 s wall on one core, 12 s of it the solve).
 
     Measured: the first bond breaks at the notch root's RIGHT corner (0.2218, 0.0789), 2.1 mm
     from the root's centre, at 0.108 s (peak 67.8 N/m at 0.116 s); the crack leaves the notch
-    inclined toward the inner support, kink +19.7 deg (Schlangen & Garboczi's random lattice
-    and the experiment: inclined toward +x; the elastic principal-stress trajectory from
-    the root, measured in this run before the first break, runs 30 deg from the vertical),
-    and runs down to (0.2382, 0.0152), 15 mm above the inner support platen; a flexural crack
-    from the bottom face left of mid-span (x 0.21) then joins it. So the crack does NOT
-    reach the bottom face beyond the inner support (the acceptance's end point is open, see
-    the issue-5 note). The CMSD stays monotonic through the peak and the load falls to 31 N/m
-    (46%): the servo follows the softening branch that load-point control snapped through.
+    inclined toward the inner support, kink +19.7 deg (the experiment and Schlangen &
+    Garboczi's random lattice: inclined toward +x; the elastic principal-stress trajectory
+    from the root, measured in this packing before the first break, runs 30 deg from the
+    vertical), and runs down INTO the inner support, to (0.2382, 0.0152): the edge of the
+    support's elastic zone, 15 mm above the platen; a flexural crack opens on the bottom
+    face left of mid-span (x 0.211). So the crack does not end on the bottom face beyond
+    the inner support as in the experiment: that part of the acceptance stays open (see
+    the issue-5 note: the lattice's axial-strain criterion splits the load-to-support strut
+    at ~3.5 f_t of compression, concrete at ~10 f_t). The CMSD stays monotonic through the
+    peak and the load falls to 47% of it: the servo follows the softening branch that
+    load-point control snapped through.
     Asserted: start within 2 crack-zone spacings (5 mm) of the root's centre; kink between
-    +10 and +60 deg (inclined toward the inner support; a crack straight down, the softening
-    band of a ductile lattice (Gf 3 mJ/m^2: kink 0, measured), fails this); the main
-    crack reaches x > 0.235 m (the support platen's left edge) below mid-depth; quasi-static:
-    kinetic below 1% of elastic energy after the ramp (0.05 s) to the end; CMSD never
-    decreases after the peak and the end load is below 70% of the peak.
+    +10 and +60 deg (inclined toward the inner support; the straight-down softening band of
+    a ductile lattice, Gf 3 mJ/m^2, kink 0 and end x 0.211 (measured), fails this); the
+    main crack's end within 20 mm of the inner support's centre (0.24, 0) (its elastic zone
+    plus one spacing; the ductile band's end is 29 mm away); quasi-static: kinetic below 1%
+    of elastic energy after the ramp (0.05 s) to the end; CMSD never decreases after the
+    peak and the end load is below 70% of the peak.
     """
     meta, cracks, energy, curve = _run(cli_module, tmp_path / "nb")
     _report("mesh", meta)
     c = meta["fracture"]["crack"]
     assert c["start_distance"] < 0.005, c
     assert 10.0 < c["kink_angle_deg"] < 60.0, c
-    deep_x = max(x for _, x, y in cracks if y < 0.05 and x < 0.3)
-    assert deep_x > SUPPORT_INNER[0], deep_x
+    assert math.hypot(c["end"][0] - 0.24, c["end"][1]) < 0.02, c
     assert max(k / e for t, k, e in energy if t > 0.05) < 0.01
     k = int(np.argmax(curve["force"]))
     assert np.all(np.diff(curve["control"][k:]) >= -1e-9 * curve["control"][k])
@@ -221,7 +225,7 @@ def test_notched_beam_crack_path(tmp_path, cli_module):
 def test_notched_beam_hexagonal_lattice_bias(tmp_path, cli_module):
     """The same beam on the regular hexagonal lattice (R = 2.5 mm, the thesis's coarsest
     discs; --set dem.packing=hexagonal --set dem.radius=0.0025), at 0 deg (2019 discs) and
-    rotated 30 deg (2036 discs), same loading and material; 0.25 s.
+    rotated 30 deg (2036 discs), same loading, material and elastic platens; 0.25 s.
 
     Measured: 0 deg: the crack starts 6 mm below the root's right corner (0.2225, 0.0739)
     at 0.129 s and runs along the lattice's row line 30 deg from the vertical (each broken
@@ -230,16 +234,22 @@ def test_notched_beam_hexagonal_lattice_bias(tmp_path, cli_module):
     (0.2124, 0.0856) at 0.121 s, the crack runs straight down
     the vertical line x = 0.2168 (the root's LEFT corner) to (0.2211, 0.0056), left of the
     inner support, kink -18.0, peak 86.3 N/m. The two lattices of one material give
-    opposite kinks: the path is the lattice's. Asserted: 0 deg kink within 6 deg of the row
-    line (30 deg); 30 deg: its first six broken bonds below the root on one vertical line
-    (within R / 4),
+    opposite kinks: the path is the lattice's. Asserted: 0 deg: the first six broken bonds
+    below the root on one straight line 30 +- 2 deg from the vertical (the row line; the
+    crack metrics' kink, 24.8, is fitted through the root's centre, 6 mm off that line);
+    30 deg: its first six broken bonds below the root on one vertical line (within R / 4),
     kink negative, end left of x = 0.225.
     """
     hexagonal = ("--set", "dem.packing=hexagonal", "--set", "dem.radius=0.0025")
     meta, cracks, _, _ = _run(cli_module, tmp_path / "h0", *hexagonal)
     _report("hexagonal 0 deg", meta)
-    c = meta["fracture"]["crack"]
-    assert abs(c["kink_angle_deg"] - 30.0) < 6.0, c
+    first = np.array([(x, y) for _, x, y in cracks if y < NOTCH_TIP[1]][:6])
+    d = first - first.mean(axis=0)
+    direction = np.linalg.svd(d)[2][0]
+    off_line = np.abs(d @ np.array([-direction[1], direction[0]])).max()
+    from_vertical = math.degrees(math.atan2(abs(direction[0]), abs(direction[1])))
+    print("hexagonal 0 deg: first six bonds", from_vertical, "deg from the vertical, off line", off_line)
+    assert abs(from_vertical - 30.0) < 2.0 and off_line < 0.25 * meta["fracture"]["crack"]["radius"], first
     meta, cracks, _, _ = _run(cli_module, tmp_path / "h30", *hexagonal, "--set", "dem.lattice_angle=30")
     _report("hexagonal 30 deg", meta)
     c = meta["fracture"]["crack"]

@@ -90,21 +90,29 @@ def calibrate_packing(pack, bonds, kn, ks, E, nu, mesh):
 
 
 def _elastic_platens(scene: Scene, pack, bonds, fracture_width):
-    """Fracture widths with the bonds near the platens made unbreakable (width inf: the
-    initiation opening f_t w / kn is never reached). The supports and loaded groups are
-    steel platens in the experiments (Schlangen 1993) and concrete's compressive strength
-    (~10 f_t) keeps them from crushing; a tension-only lattice would split under them."""
+    """Fracture widths with the bonds near the loaded groups (dem.elastic_platens, m) and the
+    supports (dem.elastic_supports, m) made unbreakable (width inf:
+    the initiation opening f_t w / kn is never reached). The loads act through steel
+    platens in the experiments (Schlangen 1993) and concrete's compressive strength
+    (~10 f_t) keeps the concrete under them from crushing; a tension-only lattice splits
+    under the inner platen (10/11 of the load, 12.5 mm from the notch: measured, a crack
+    from the platen to the notch's face). Supports: dem.elastic_supports (the fixed discs
+    of a rigid support make an edge singularity that cracks first in a fine or rotated
+    lattice, measured); a wide zone there stops a crack that runs into it at its edge."""
     import dem.packing as pk
     from .. import geometry
 
     params = dict(scene.geometry.parameters)
-    groups = [s.group for s in scene.supports] + list(scene.loads.lever.groups if scene.loads.lever else ())
-    groups += [p.group for p in scene.loads.point if p.group is not None]
+    d = scene.dem
+    loaded = list(scene.loads.lever.groups if scene.loads.lever else ())
+    loaded += [p.group for p in scene.loads.point if p.group is not None]
+    groups = [(g, d.elastic_platens) for g in loaded] + [(s.group, d.elastic_supports) for s in scene.supports]
     mid = 0.5 * (pack.position[bonds.pairs[:, 0]] + pack.position[bonds.pairs[:, 1]])
     near = np.zeros(bonds.m, dtype=bool)
-    for g in groups:
-        segs = geometry.curve_segments(scene.geometry.file, params, group=g)
-        near[pk.particles_near_segments(mid, scene.dem.elastic_platens, segs)] = True
+    for g, reach in groups:
+        if reach > 0:
+            segs = geometry.curve_segments(scene.geometry.file, params, group=g)
+            near[pk.particles_near_segments(mid, reach, segs)] = True
     w = (bonds.width if fracture_width is None else np.asarray(fracture_width, float)).copy()
     w[near] = np.inf
     return w
@@ -134,7 +142,7 @@ def continuum_system(scene: Scene):
         mesh = packing_mesh(pack)
         bonds = bd.make_bonds(pack.position, R, pairs, kn, ks, triangles=mesh.triangles)
         bonds, fracture_width = calibrate_packing(pack, bonds, kn, ks, m.E, m.nu, mesh)
-        if scene.dem.elastic_platens > 0 and m.tensile_strength > 0:
+        if (scene.dem.elastic_platens > 0 or scene.dem.elastic_supports > 0) and m.tensile_strength > 0:
             fracture_width = _elastic_platens(scene, pack, bonds, fracture_width)
         if scene.dem.regions:
             # a second material: the bonds of each region carry its stiffness (E_region / E)
@@ -453,7 +461,9 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
     direction of the least-squares line through the tip and the cluster's points at
     2 R .. kink_length x ligament from it, counter-clockwise from the notch axis in degrees
     (for a notch cut down from the top face, positive = toward +x); ligament = distance
-    from the tip along the axis to the opposite face of the bounding box."""
+    from the tip along the axis to the opposite face of the bounding box.
+    opposite_face_reach: [min, max] coordinate along that face of the cluster's bonds
+    within 2 R of it (x for the bottom face), or None where the crack does not reach it."""
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
@@ -486,6 +496,13 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
     end = pts[far]
     face_gap = {"bottom": end[1] - y0, "top": y1 - end[1], "left": end[0] - x0, "right": x1 - end[0]}
     face = min(face_gap, key=face_gap.get)
+    # where the main crack meets the face the notch points at: the range, along that face,
+    # of its bonds within 2 R of it (None if it does not reach it)
+    gap_to = {"bottom": pts[:, 1] - y0, "top": y1 - pts[:, 1], "left": pts[:, 0] - x0, "right": x1 - pts[:, 0]}
+    opposite = ("bottom" if axis[1] < 0 else "top") if abs(axis[1]) >= abs(axis[0]) else ("left" if axis[0] < 0 else "right")
+    on = gap_to[opposite] <= 2.0 * Rb
+    along = pts[on, 0] if opposite in ("bottom", "top") else pts[on, 1]
+    reach = [float(along.min()), float(along.max())] if on.any() else None
     return {"broken_bonds": int(len(t)), "main_crack_bonds": int(main.sum()), "clusters": int(ncomp),
             "radius": Rb, "notch_tip": [float(v) for v in tip], "notch_axis": [float(v) for v in axis],
             "ligament": ligament,
@@ -493,7 +510,8 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
             "start_distance": float(dd[first]), "start_distance_R": float(dd[first] / Rb),
             "end": [float(v) for v in end], "end_face": face, "end_face_gap": float(face_gap[face]),
             "end_face_gap_R": float(face_gap[face] / Rb), "end_time": float(tt[far]),
-            "kink_angle_deg": kink, "kink_length": float(kink_length * ligament)}
+            "kink_angle_deg": kink, "kink_length": float(kink_length * ligament),
+            "opposite_face": opposite, "opposite_face_reach": reach}
 
 
 def _eye(n):
