@@ -91,7 +91,9 @@ def test_notched_beam_lever_loads_the_fem_beam(tmp_path):
     trapezoidal rule is exact for a linear path). Hencky at strains ~1e-4 is linear to
     ~1e-4, so asserted to 1e-3: a load applied to the wrong groups, with the wrong split
     or not at all (the runner used to drop loads.lever silently) fails it."""
-    s = load_scene("notched-beam").with_(fem__mesh_size=0.02, fem__steps=2)
+    # the scene's own servo runs on the crack-mouth sliding (loads.lever.control); this
+    # identity needs the lever's own compliance, so the control terms are dropped here
+    s = load_scene("notched-beam").with_(fem__mesh_size=0.02, fem__steps=2, loads__lever__control=())
     run = _run(s, tmp_path / "nb")
     lever = run.meta["lever"]
     F, C = lever["force_end"], lever["compliance"]
