@@ -232,6 +232,8 @@ class DemSettings:
     damping: float = _field(0.0, check=closed_interval(0.0, 1.0))
     elastic_platens: float = _field(0.0, check=nonnegative,
                                     doc="m; bonds within this distance of a loaded group never fracture (steel platens)")
+    fracture_criterion: str = _field("strain", check=choices("strain", "stress"),
+                                     doc="bond initiation on its axial strain, or on the adjacent triangles' normal stress (dem.fracture)")
     elastic_supports: float = _field(0.0, check=nonnegative,
                                      doc="m; bonds within this distance of a support group never fracture")
     local_damping: float = _field(0.0, check=closed_interval(0.0, 0.99),

@@ -21,6 +21,7 @@ Kernel data (the tuple passed by the stepper, modified in place):
   29 L0_ref, 30 beta0_ref (M,), 31 node_sum, 32 node_cnt (N,), 33 tri_factor (T,), 34 every
   35 rest_cos, 36 rest_sin (M,): the rest direction (cos, sin) of beta0 the kernels use,
   37 (M,) rad: the beta0 they were computed from (refreshed after permanent-set updates)
+  38 f_t Pa, 39 g2 (M,) J/m = 2 Gf A_b (the stress criterion sets u0, uf from them)
 Remapped by the stepper on re-ordering: index fields (0, 1, 20); per-particle fields (31, 32).
 Bonds keep their slots (the order of `bonds`) for the whole run; after a re-ordering the
 parallel kernel rebuilds its layout (its first step defers the stale bonds to a serial pass).
@@ -35,12 +36,14 @@ from numba import njit
 
 from .bonds import Bonds, make_bond_step, make_layout, rest_directions
 from .errors import DemInputError
-from .fracture import CRACK_AREA_FACTOR, bond_crack_area, check_softening, softening_openings
+from .fracture import (CRACK_AREA_FACTOR, NOT_INITIATED, bond_crack_area, check_softening, softening_openings,
+                       stress_initiation)
 from .plasticity import check_plasticity, update_permanent_set, update_reduced_stiffness
 from .state import ForcePart
 from .stress import VirtualMesh, lame
 
 FRACTURE_MODELS = ("none", "softening")
+FRACTURE_CRITERIA = ("strain", "stress")
 
 
 @dataclass(frozen=True)
@@ -103,7 +106,8 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
                    every: int = 10, fracture: str = "none", tensile_strength: float = 0.0,
                    fracture_energy: float = 0.0, shear_strength: float = 0.0, shear_friction: float = 0.0,
                    crack_area_factor: float = CRACK_AREA_FACTOR, threads: int = 1,
-                   max_stiffness: float = 0.0, fracture_width=None) -> BondedPart:
+                   max_stiffness: float = 0.0, fracture_width=None,
+                   fracture_criterion: str = "strain") -> BondedPart:
     """Compose the bond part.
 
     bonds: dem.bonds.Bonds; n: number of discs. mesh: the virtual mesh (dem.stress), needed
@@ -112,7 +116,9 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
     (J/m^2), shear_strength c (Pa, 0 = no shear rupture), shear_friction mu_f,
     crack_area_factor kappa (dem.fracture); fracture_width (M,) m, in the order of `bonds`:
     the section w of sigma_n = N / w (default bonds.width = R_i + R_j; mesh packings pass
-    dem.lattice.mesh_bond_stiffness's section; contact keeps R_i + R_j). threads > 1: the parallel kernel, its work
+    dem.lattice.mesh_bond_stiffness's section; contact keeps R_i + R_j); fracture_criterion
+    "strain" (initiation at u0 = f_t w / kn) or "stress" (at the adjacent triangles' normal
+    stress n.S.n = f_t, dem.fracture.stress_initiation; needs mesh, E, nu). threads > 1: the parallel kernel, its work
     split into that many disc ranges. max_stiffness (N/m): for ForcePart.max_stiffness (see
     dem.lattice.max_stiffness_equivalent). Bonds that all have ks = 0 compile a kernel
     without the bending terms.
@@ -141,8 +147,18 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
             raise DemInputError(f"fracture_width must be ({M},) positive widths, got shape {w.shape}")
         u0, uf = softening_openings(bonds.kn, w, area, tensile_strength, fracture_energy)
         snap = check_softening(bonds.kn, w, area, tensile_strength, fracture_energy)
+        g2 = 2.0 * fracture_energy * area
     else:
         u0, uf = f8(0), f8(0)
+        g2 = f8(0)
+    if fracture_criterion not in FRACTURE_CRITERIA:
+        raise DemInputError(f"fracture criterion must be one of {FRACTURE_CRITERIA}, got {fracture_criterion!r}")
+    by_stress = fracture == "softening" and fracture_criterion == "stress"
+    if by_stress:
+        if mesh is None or E is None or nu is None:
+            raise DemInputError("the stress fracture criterion needs the virtual mesh and E, nu")
+        u0 = np.full(M, NOT_INITIATED)
+        uf = np.full(M, NOT_INITIATED)
     if not (shear_strength >= 0 and shear_friction >= 0):
         raise DemInputError("shear_strength and shear_friction must be >= 0")
     if mesh is not None:
@@ -163,9 +179,9 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
             np.zeros(nfr, dtype=np.int8), layout, np.zeros(1, dtype=np.int64),
             tri, Dm_inv, btri, float(mu), float(lam), float(yield_stress), float(hardening),
             np.zeros((T, 4)), f8(T), bonds.rest_length.copy(), bonds.rest_angle.copy(), f8(n), f8(n),
-            np.ones(T), every, np.cos(beta0), np.sin(beta0), beta0.copy())
+            np.ones(T), every, np.cos(beta0), np.sin(beta0), beta0.copy(), float(tensile_strength), g2)
     bending = bool(M) and bool(np.any(bonds.kb > 0))
-    kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending)
+    kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending, by_stress)
     part = ForcePart(kernel=kernel, data=data, particle_index_fields=(0, 1, 20),
                      particle_data_fields=(31, 32), max_stiffness=float(max_stiffness),
                      name=f"bonds[{plasticity},{fracture}]")
@@ -176,19 +192,22 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
 _KERNELS = {}
 
 
-def _make_kernel(plasticity, fracture, parallel, bending):
-    key = (plasticity, fracture, parallel, bending)
+def _make_kernel(plasticity, fracture, parallel, bending, by_stress=False):
+    key = (plasticity, fracture, parallel, bending, by_stress)
     if key in _KERNELS:
         return _KERNELS[key]
     step = make_bond_step(fracture, plasticity == "reduced-stiffness", parallel, bending)
     PL = {"none": 0, "reduced-stiffness": 1, "permanent-set": 2}[plasticity]
+    BY_STRESS = bool(by_stress)
 
     @njit
     def kernel(pos, vel, rot, omega, force, moment, t, dt, data):
         (bi, bj, L0, beta0, kn, kb, kfac, width, u0, uf, shear_c, shear_mu, umax, damage, broken,
          log_t, log_xy, log_cause, layout, counter, tri, Dm_inv, btri, mu, lam, sy, hard, eps_p, alpha,
-         L0r, b0r, nsum, ncnt, tfac, every, rc, rs, rdir) = data
+         L0r, b0r, nsum, ncnt, tfac, every, rc, rs, rdir, ft, g2) = data
         dpl = 0.0
+        if BY_STRESS:
+            stress_initiation(pos, bi, bj, L0, rc, rs, kn, u0, uf, umax, broken, tri, Dm_inv, btri, mu, lam, ft, g2)
         if PL != 0:
             if counter[0] % every == 0:
                 if PL == 1:

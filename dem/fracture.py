@@ -94,3 +94,64 @@ def check_softening(kn, width, crack_area, tensile_strength, fracture_energy) ->
     u0 = F0 / np.asarray(kn, dtype=np.float64)
     uf = 2.0 * fracture_energy * np.asarray(crack_area, dtype=np.float64) / F0
     return np.flatnonzero(uf < u0)
+
+
+# ----------------------------------------------------------------------------- stress initiation
+NOT_INITIATED = 1e30   # u0 of a bond whose initiation is left to stress_initiation
+
+
+@njit(cache=True)
+def _triangle_F(pos, tri, Dm_inv, t):
+    i, j, k = tri[t, 0], tri[t, 1], tri[t, 2]
+    a11 = pos[j, 0] - pos[i, 0]
+    a12 = pos[k, 0] - pos[i, 0]
+    a21 = pos[j, 1] - pos[i, 1]
+    a22 = pos[k, 1] - pos[i, 1]
+    m = Dm_inv[t]
+    return (a11 * m[0, 0] + a12 * m[1, 0], a11 * m[0, 1] + a12 * m[1, 1],
+            a21 * m[0, 0] + a22 * m[1, 0], a21 * m[0, 1] + a22 * m[1, 1])
+
+
+@njit(cache=True)
+def stress_initiation(pos, bi, bj, L0, rc, rs, kn, u0, uf, umax, broken, tri, Dm_inv, btri, mu, lam, ft, g2):
+    """Initiation on the continuum's normal stress instead of the bond's axial strain.
+
+    For every bond not yet softening, sigma_nn = n0 . S . n0 from the Green-Lagrange strain
+    of its (up to two) adjacent triangles (S = lam tr(E) I + 2 mu E, plane strain; n0 the
+    rest direction: rotation-free), averaged. When sigma_nn >= f_t with the bond open
+    (u > 0), its initiation opening becomes the present one, u0 = max(u, umax), and its
+    rupture opening u_f = max(g2 / (kn u0), u0) with g2 = 2 Gf A_b, so that it still
+    dissipates Gf A_b (dem.fracture's formula, F0 = kn u0). Until then u0 = NOT_INITIATED
+    and the bond kernel's own strain criterion never fires. Unlike the axial strain, the
+    normal stress has no Poisson part: a compression strut does not split (the strain
+    criterion splits it at about 3.5 f_t of compression for nu = 0.25)."""
+    for b in range(bi.shape[0]):
+        if broken[b] or u0[b] < NOT_INITIATED:
+            continue
+        dx = pos[bj[b], 0] - pos[bi[b], 0]
+        dy = pos[bj[b], 1] - pos[bi[b], 1]
+        u = math.sqrt(dx * dx + dy * dy) - L0[b]
+        if u <= 0.0:
+            continue
+        nx = rc[b]
+        ny = rs[b]
+        s = 0.0
+        cnt = 0
+        for q in range(2):
+            t = btri[b, q]
+            if t < 0:
+                continue
+            F11, F12, F21, F22 = _triangle_F(pos, tri, Dm_inv, t)
+            E11 = 0.5 * (F11 * F11 + F21 * F21 - 1.0)
+            E22 = 0.5 * (F12 * F12 + F22 * F22 - 1.0)
+            E12 = 0.5 * (F11 * F12 + F21 * F22)
+            tr = E11 + E22
+            S11 = lam * tr + 2.0 * mu * E11
+            S22 = lam * tr + 2.0 * mu * E22
+            S12 = 2.0 * mu * E12
+            s += nx * nx * S11 + 2.0 * nx * ny * S12 + ny * ny * S22
+            cnt += 1
+        if cnt > 0 and s / cnt >= ft:
+            a = max(u, umax[b])
+            u0[b] = a
+            uf[b] = max(g2[b] / (kn[b] * a), a * (1.0 + 1e-12))

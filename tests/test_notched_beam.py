@@ -158,6 +158,50 @@ def test_local_damping_opposes_velocity_and_dissipates():
     assert diss == pytest.approx(0.1 * 0.7 * (np.sum(np.abs(f0 * vel)) + np.sum(np.abs(m0 * omega))))
 
 
+def test_stress_initiation_ignores_the_poisson_strain_of_compression():
+    """dem.fracture.stress_initiation on a unit square of two triangles (E 10 MPa, nu 0.25,
+    f_t 1 kPa, plane strain). Uniaxial compression of 10 f_t along y stretches the
+    horizontal bonds by the Poisson strain nu (1 + nu) 10 f_t / E = 3.1e-4, 3.4x the
+    initiation strain of the axial criterion (sqrt(3) f_t / E' with E' = E / ((1 + nu)(1 - 2 nu))
+    = 1.08e-4): that criterion would crack them, the normal stress n.S.n ~ 0 must not
+    (u0 stays NOT_INITIATED). Uniaxial tension of 1.01 f_t along x must initiate exactly the
+    horizontal bonds, with u0 = their opening and u_f = 2 Gf A_b / (kn u0) (the energy
+    Gf A_b of dem.fracture), and leave the vertical ones."""
+    import dem.bonds as bd
+    from dem.fracture import NOT_INITIATED, stress_initiation
+    from dem.stress import lame, virtual_mesh
+
+    E, nu, ft = 10e6, 0.25, 1e3
+    mu, lam = lame(E, nu)
+    X = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    mesh = virtual_mesh(X, max_edge=1.5)
+    pairs = np.array([[0, 1], [1, 2], [2, 3], [0, 3], [0, 2]])
+    btri = bd.bond_triangles(pairs, mesh.triangles)
+    d = X[pairs[:, 1]] - X[pairs[:, 0]]
+    L0 = np.hypot(d[:, 0], d[:, 1])
+    rc, rs = d[:, 0] / L0, d[:, 1] / L0
+    kn = np.full(5, 1e7)
+    g2 = np.full(5, 1.0)          # 2 Gf A_b (J/m): u_f = g2 / (kn u0) > u0 here
+    horizontal = np.abs(rs) < 1e-12
+
+    def initiate(exx, eyy):
+        u0, uf = np.full(5, NOT_INITIATED), np.full(5, NOT_INITIATED)
+        pos = X * np.array([1.0 + exx, 1.0 + eyy])
+        stress_initiation(pos, pairs[:, 0].copy(), pairs[:, 1].copy(), L0, rc, rs, kn, u0, uf, np.zeros(5),
+                          np.zeros(5, np.int8), mesh.triangles, mesh.Dm_inv, btri, mu, lam, ft, g2)
+        return pos, u0, uf
+
+    s = -10 * ft
+    _, u0, _ = initiate(-s * nu * (1 + nu) / E, s * (1 - nu * nu) / E)
+    assert np.all(u0 == NOT_INITIATED)
+    s = 1.01 * ft
+    pos, u0, uf = initiate(s * (1 - nu * nu) / E, -s * nu * (1 + nu) / E)
+    opening = np.hypot(*(pos[pairs[:, 1]] - pos[pairs[:, 0]]).T) - L0
+    assert np.all(u0[~horizontal] == NOT_INITIATED)
+    assert np.allclose(u0[horizontal], opening[horizontal], rtol=1e-12)
+    assert np.allclose(uf[horizontal], g2[horizontal] / (kn[horizontal] * u0[horizontal]), rtol=1e-12)
+
+
 # ----------------------------------------------------------------------------- runs
 def _run(cli, out, *sets):
     r = cli("run", "notched-beam", "--method", "dem", "--out", out, *sets)
@@ -184,76 +228,84 @@ def _report(label, meta):
 
 @pytest.mark.slow
 def test_notched_beam_crack_path(tmp_path, cli_module):
-    """The default notched-beam (graded Delaunay mesh packing, 3211 discs; CMSD servo with
-    local damping; Gf 0.5 mJ/m^2, nearly brittle; bonds within 15 mm of the platens
-    elastic; 0.25 s, ~25 s wall on one core, 12 s of it the solve).
+    """The default notched-beam: graded Delaunay mesh packing (3211 discs), initiation on the
+    normal stress of the bonds' triangles (dem.fracture.stress_initiation), Gf 0.5 mJ/m^2
+    (nearly brittle), CMSD servo with local damping, bonds within 15 mm of the loading
+    platens and 5 mm of the supports elastic; 0.35 s, ~47 s wall on one core (34 s solve).
 
-    Measured: the first bond breaks at the notch root's RIGHT corner (0.2218, 0.0789), 2.1 mm
-    from the root's centre, at 0.108 s (peak 67.8 N/m at 0.116 s); the crack leaves the notch
-    inclined toward the inner support, kink +19.7 deg (the experiment and Schlangen &
-    Garboczi's random lattice: inclined toward +x; the elastic principal-stress trajectory
-    from the root, measured in this packing before the first break, runs 30 deg from the
-    vertical), and runs down INTO the inner support, to (0.2382, 0.0152): the edge of the
-    support's elastic zone, 15 mm above the platen; a flexural crack opens on the bottom
-    face left of mid-span (x 0.211). So the crack does not end on the bottom face beyond
-    the inner support as in the experiment: that part of the acceptance stays open (see
-    the issue-5 note: the lattice's axial-strain criterion splits the load-to-support strut
-    at ~3.5 f_t of compression, concrete at ~10 f_t). The CMSD stays monotonic through the
-    peak and the load falls to 47% of it: the servo follows the softening branch that
-    load-point control snapped through.
+    Measured: the first bond breaks at the notch root's RIGHT corner (0.2225, 0.0812), 2.8 mm
+    from the root's centre, at 0.098 s (peak 72.9 N/m at 0.134 s). The crack leaves the
+    notch nearly square to its axis, kink +83 deg (toward the inner support; LEFM's
+    maximum-hoop-stress kink for a shear-loaded crack is 70.5 deg), curves down past the
+    inner support on its right and reaches (0.2511, 0.0093) by 0.35 s: beyond the support
+    platen (0.235..0.245), 9 mm above the bottom face (5 mm by 0.5 s, (0.2537, 0.0053);
+    the last ligament above a support is in compression, so it closes slowly), as in
+    Schlangen's experiment and Schlangen & Garboczi's random lattice. A flexural crack
+    grows from the bottom face at x 0.18 toward the inner load platen meanwhile. The CMSD
+    is monotonic through the peak and the load falls to 23% of it. With the axial-strain
+    criterion instead the crack ran INTO the support (end (0.2382, 0.0152), kink +19.7;
+    measured): the strain counts the Poisson part of the strut's compression.
     Asserted: start within 2 crack-zone spacings (5 mm) of the root's centre; kink between
-    +10 and +60 deg (inclined toward the inner support; the straight-down softening band of
-    a ductile lattice, Gf 3 mJ/m^2, kink 0 and end x 0.211 (measured), fails this); the
-    main crack's end within 20 mm of the inner support's centre (0.24, 0) (its elastic zone
-    plus one spacing; the ductile band's end is 29 mm away); quasi-static: kinetic below 1%
-    of elastic energy after the ramp (0.05 s) to the end; CMSD never decreases after the
-    peak and the end load is below 70% of the peak.
+    +45 and +120 deg (strongly inclined toward the inner support; the strain criterion's
+    +19.7 fails it); end beyond the inner support platen (x > 0.245) and within 15 mm of
+    the bottom face (measured 9.3 mm; the strain criterion's end, 15.2 mm above the
+    platen at x 0.238, fails it); kinetic energy below 1% of the peak elastic energy
+    after the ramp (0.05 s) (0.47%: the crack grows quasi-statically); CMSD never decreases
+    after the peak and the end load is below 50% of the peak.
     """
     meta, cracks, energy, curve = _run(cli_module, tmp_path / "nb")
     _report("mesh", meta)
     c = meta["fracture"]["crack"]
     assert c["start_distance"] < 0.005, c
-    assert 10.0 < c["kink_angle_deg"] < 60.0, c
-    assert math.hypot(c["end"][0] - 0.24, c["end"][1]) < 0.02, c
-    assert max(k / e for t, k, e in energy if t > 0.05) < 0.01
+    assert 45.0 < c["kink_angle_deg"] < 120.0, c
+    assert c["end"][0] > 0.245 and c["end"][1] < 0.015, c
+    peak_elastic = max(e for _, _, e in energy)
+    assert max(k for t, k, _ in energy if t > 0.05) < 0.01 * peak_elastic
     k = int(np.argmax(curve["force"]))
     assert np.all(np.diff(curve["control"][k:]) >= -1e-9 * curve["control"][k])
-    assert curve["force"][-1] < 0.7 * curve["force"][k]
+    assert curve["force"][-1] < 0.5 * curve["force"][k]
 
 
 @pytest.mark.slow
 def test_notched_beam_hexagonal_lattice_bias(tmp_path, cli_module):
     """The same beam on the regular hexagonal lattice (R = 2.5 mm, the thesis's coarsest
     discs; --set dem.packing=hexagonal --set dem.radius=0.0025), at 0 deg (2019 discs) and
-    rotated 30 deg (2036 discs), same loading, material and elastic platens; 0.25 s.
+    rotated 30 deg (2036 discs), same loading, material, criterion and elastic zones; 0.35 s.
 
-    Measured: 0 deg: the crack starts 6 mm below the root's right corner (0.2225, 0.0739)
-    at 0.129 s and runs along the lattice's row line 30 deg from the vertical (each broken
-    bond 2.5 mm right and 4.3 mm below the last) to (0.2425, 0.0391) by 0.25 s, kink +24.8,
-    peak 67.7 N/m. Rotated 30 deg: a bond family is vertical; after one bond on the notch's left face
-    (0.2124, 0.0856) at 0.121 s, the crack runs straight down
-    the vertical line x = 0.2168 (the root's LEFT corner) to (0.2211, 0.0056), left of the
-    inner support, kink -18.0, peak 86.3 N/m. The two lattices of one material give
-    opposite kinks: the path is the lattice's. Asserted: 0 deg: the first six broken bonds
-    below the root on one straight line 30 +- 2 deg from the vertical (the row line; the
-    crack metrics' kink, 24.8, is fitted through the root's centre, 6 mm off that line);
-    30 deg: its first six broken bonds below the root on one vertical line (within R / 4),
-    kink negative, end left of x = 0.225.
+    Measured: 0 deg: the first bond breaks 6 mm below the root's right corner,
+    (0.2225, 0.0739), at 0.171 s, and the crack runs along the lattice's row line 30 deg
+    from the vertical (29.9 deg, each broken bond 2.5 mm right and 4.3 mm below the last;
+    one jog) to (0.2563, 0.0152), kink +25.6, peak 87.9 N/m. 30 deg: the crack leaves the
+    root's right corner along the rotated lattice's row line 30 deg below the horizontal
+    (kink +91.9), then steps down its vertical lines to (0.2514, 0.0156), peak 112.4 N/m.
+    Both end beyond the inner support like the mesh packing, but along lattice lines: the
+    kinks (25.6 / 91.9 against the mesh's 83) and peaks (88 / 112 against 73 N/m) are the
+    lattice's. With the axial-strain criterion the 30-deg lattice ran straight down a
+    vertical line to (0.2211, 0.0056), left of mid-span (measured): the bias was worst there.
+    Asserted: 0 deg: the first six broken bonds below the root on one straight line
+    30 +- 2 deg from the vertical (the row line); 30 deg: the first six broken bonds on one
+    straight line 60 +- 2 deg from the vertical (its row line); both end beyond the inner
+    support platen (x > 0.245).
     """
     hexagonal = ("--set", "dem.packing=hexagonal", "--set", "dem.radius=0.0025")
+
+    def first_line(cracks, below):
+        pts = np.array([(x, y) for _, x, y in cracks if y < below][:6])
+        d = pts - pts.mean(axis=0)
+        direction = np.linalg.svd(d)[2][0]
+        off_line = float(np.abs(d @ np.array([-direction[1], direction[0]])).max())
+        return math.degrees(math.atan2(abs(direction[0]), abs(direction[1]))), off_line
+
     meta, cracks, _, _ = _run(cli_module, tmp_path / "h0", *hexagonal)
     _report("hexagonal 0 deg", meta)
-    first = np.array([(x, y) for _, x, y in cracks if y < NOTCH_TIP[1]][:6])
-    d = first - first.mean(axis=0)
-    direction = np.linalg.svd(d)[2][0]
-    off_line = np.abs(d @ np.array([-direction[1], direction[0]])).max()
-    from_vertical = math.degrees(math.atan2(abs(direction[0]), abs(direction[1])))
-    print("hexagonal 0 deg: first six bonds", from_vertical, "deg from the vertical, off line", off_line)
-    assert abs(from_vertical - 30.0) < 2.0 and off_line < 0.25 * meta["fracture"]["crack"]["radius"], first
+    R = meta["fracture"]["crack"]["radius"]
+    angle, off = first_line(cracks, NOTCH_TIP[1])
+    print("hexagonal 0 deg: first six bonds", angle, "deg from the vertical, off line", off)
+    assert abs(angle - 30.0) < 2.0 and off < 0.25 * R, cracks[:8]
+    assert meta["fracture"]["crack"]["end"][0] > 0.245, meta["fracture"]["crack"]
     meta, cracks, _, _ = _run(cli_module, tmp_path / "h30", *hexagonal, "--set", "dem.lattice_angle=30")
     _report("hexagonal 30 deg", meta)
-    c = meta["fracture"]["crack"]
-    xs = [x for _, x, y in cracks if y < NOTCH_TIP[1]][:6]
-    R = c["radius"]
-    assert max(xs) - min(xs) < 0.25 * R, cracks[:8]
-    assert c["kink_angle_deg"] < 0 and c["end"][0] < 0.225, c
+    angle, off = first_line(cracks, 1.0)
+    print("hexagonal 30 deg: first six bonds", angle, "deg from the vertical, off line", off)
+    assert abs(angle - 60.0) < 2.0 and off < 0.25 * R, cracks[:8]
+    assert meta["fracture"]["crack"]["end"][0] > 0.245, meta["fracture"]["crack"]

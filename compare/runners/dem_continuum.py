@@ -181,7 +181,8 @@ def continuum_system(scene: Scene):
     plasticity = scene.dem.plasticity
     try:
         part = dem.bonded.make_bond_part(
-            bonds, n, mesh=mesh if plasticity != "none" else None, E=m.E, nu=m.nu, plasticity=plasticity,
+            bonds, n, mesh=mesh if plasticity != "none" or scene.dem.fracture_criterion == "stress" else None,
+            E=m.E, nu=m.nu, plasticity=plasticity, fracture_criterion=scene.dem.fracture_criterion,
             yield_stress=m.yield_stress or 0.0, hardening=m.hardening, fracture=fracture,
             tensile_strength=m.tensile_strength, fracture_energy=m.fracture_energy,
             threads=scene.dem.threads, max_stiffness=kmax, fracture_width=fracture_width)
@@ -207,6 +208,7 @@ def continuum_system(scene: Scene):
         "dem_continuum": {"unit_weight": gamma, "corrected_unit_weight": gamma_star, "body_area": body_area,
                           "kn": float(kn), "ks": float(ks), "kn_calibrated_range": [float(bonds.kn.min()), float(bonds.kn.max())],
                           "bond_model": scene.dem.bond_model, "plasticity": plasticity, "fracture": fracture,
+                          "fracture_criterion": scene.dem.fracture_criterion,
                           "fixed_discs": int(fixed[:, :2].any(axis=1).sum()),
                           "critical_dt_single_spring": 2.0 * math.sqrt(float(particles.mass.min()) / float(bonds.kn.max())),
                           "critical_dt_assembled": 2.0 * math.sqrt(float(particles.mass.min()) / kmax) if kmax > 0 else None,
@@ -491,7 +493,9 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
     if near.sum() >= 2:
         v = pts[near] - tip
         _, _, vt = np.linalg.svd(v, full_matrices=False)
-        d = vt[0] if np.dot(vt[0], axis) >= 0 else -vt[0]
+        # oriented away from the tip (toward the points), not along the axis: a crack that
+        # leaves nearly square to the axis would flip sign on round-off otherwise
+        d = vt[0] if np.dot(vt[0], v.mean(axis=0)) >= 0 else -vt[0]
         kink = math.degrees(math.atan2(axis[0] * d[1] - axis[1] * d[0], float(np.dot(axis, d))))
     end = pts[far]
     face_gap = {"bottom": end[1] - y0, "top": y1 - end[1], "left": end[0] - x0, "right": x1 - end[0]}
