@@ -56,6 +56,7 @@ class BondedPart:
     fracture: str
     data: tuple
     snap_back: np.ndarray
+    fracture_criterion: str = "strain"
 
     @property
     def broken(self) -> np.ndarray:
@@ -96,6 +97,9 @@ class BondedPart:
         d[19][:] = 0
         d[27][:] = 0.0
         d[28][:] = 0.0
+        if self.fracture_criterion == "stress" and self.fracture != "none":
+            d[8][:] = NOT_INITIATED
+            d[9][:] = NOT_INITIATED
         d[35][:] = np.cos(d[3])
         d[36][:] = np.sin(d[3])
         d[37][:] = d[3]
@@ -186,7 +190,7 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
                      particle_data_fields=(31, 32), max_stiffness=float(max_stiffness),
                      name=f"bonds[{plasticity},{fracture}]")
     return BondedPart(force_part=part, bonds=bonds, plasticity=plasticity, fracture=fracture,
-                      data=data, snap_back=snap)
+                      data=data, snap_back=snap, fracture_criterion=fracture_criterion)
 
 
 _KERNELS = {}
