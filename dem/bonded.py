@@ -24,6 +24,7 @@ Kernel data (the tuple passed by the stepper, modified in place):
   37 (M,) rad: the beta0 they were computed from (refreshed after permanent-set updates)
   38 area0 (T,) m^2 reference triangle areas, 39 kbulk (T,) Pa the bulk stiffness the
   reduced bonds lost, given back per triangle, 40 bulk K (Pa, 0 = the literal thesis model)
+  41 f_t Pa, 42 g2 (M,) J/m = 2 Gf A_b (the stress criterion sets u0, uf from them)
 Remapped by the stepper on re-ordering: index fields (0, 1, 20); per-particle fields (31, 32).
 
 Contact inside the body (`contact_exclusion`, `self_contact_factor`, `unjoined_gap`): the
@@ -51,12 +52,14 @@ from numba import njit
 
 from .bonds import Bonds, make_bond_step, make_layout, rest_directions
 from .errors import DemInputError
-from .fracture import CRACK_AREA_FACTOR, bond_crack_area, check_softening, softening_openings
+from .fracture import (CRACK_AREA_FACTOR, NOT_INITIATED, bond_crack_area, check_softening, softening_openings,
+                       stress_initiation)
 from .plasticity import check_plasticity, triangle_bulk_forces, update_permanent_set, update_reduced_stiffness
 from .state import ContactExclusion, ForcePart
 from .stress import VirtualMesh, lame
 
 FRACTURE_MODELS = ("none", "softening")
+FRACTURE_CRITERIA = ("strain", "stress")
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,7 @@ class BondedPart:
     fracture: str
     data: tuple
     snap_back: np.ndarray
+    fracture_criterion: str = "strain"
 
     @property
     def broken(self) -> np.ndarray:
@@ -109,6 +113,9 @@ class BondedPart:
         d[19][:] = 0
         d[27][:] = 0.0
         d[28][:] = 0.0
+        if self.fracture_criterion == "stress" and self.fracture != "none":
+            d[8][:] = NOT_INITIATED
+            d[9][:] = NOT_INITIATED
         d[35][:] = np.cos(d[3])
         d[36][:] = np.sin(d[3])
         d[37][:] = d[3]
@@ -120,14 +127,19 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
                    every: int = 10, fracture: str = "none", tensile_strength: float = 0.0,
                    fracture_energy: float = 0.0, shear_strength: float = 0.0, shear_friction: float = 0.0,
                    crack_area_factor: float = CRACK_AREA_FACTOR, threads: int = 1,
-                   max_stiffness: float = 0.0, broken_contact: bool = True) -> BondedPart:
+                   max_stiffness: float = 0.0, broken_contact: bool = True, fracture_width=None,
+                   fracture_criterion: str = "strain") -> BondedPart:
     """Compose the bond part.
 
     bonds: dem.bonds.Bonds; n: number of discs. mesh: the virtual mesh (dem.stress), needed
     for plasticity. E (Pa), nu: continuum constants (plasticity's stress). every: steps
     between plasticity updates. Fracture: tensile_strength f_t (Pa), fracture_energy Gf
     (J/m^2), shear_strength c (Pa, 0 = no shear rupture), shear_friction mu_f,
-    crack_area_factor kappa (dem.fracture). threads > 1: the parallel kernel, its work
+    crack_area_factor kappa (dem.fracture); fracture_width (M,) m, in the order of `bonds`:
+    the section w of sigma_n = N / w (default bonds.width = R_i + R_j; mesh packings pass
+    dem.lattice.mesh_bond_stiffness's section; contact keeps R_i + R_j); fracture_criterion
+    "strain" (initiation at u0 = f_t w / kn) or "stress" (at the adjacent triangles' normal
+    stress n.S.n = f_t, dem.fracture.stress_initiation; needs mesh, E, nu). threads > 1: the parallel kernel, its work
     split into that many disc ranges. max_stiffness (N/m): for ForcePart.max_stiffness (see
     dem.lattice.max_stiffness_equivalent). Bonds that all have ks = 0 compile a kernel
     without the bending terms. broken_contact: broken bonds keep their own compression-only
@@ -153,10 +165,23 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
     snap = np.zeros(0, dtype=np.int64)
     if fracture == "softening":
         area = bond_crack_area(bonds.area_share, bonds.rest_length, crack_area_factor)
-        u0, uf = softening_openings(bonds.kn, bonds.width, area, tensile_strength, fracture_energy)
-        snap = check_softening(bonds.kn, bonds.width, area, tensile_strength, fracture_energy)
+        w = bonds.width if fracture_width is None else np.asarray(fracture_width, dtype=np.float64)
+        if w.shape != (M,) or not np.all(w > 0):
+            raise DemInputError(f"fracture_width must be ({M},) positive widths, got shape {w.shape}")
+        u0, uf = softening_openings(bonds.kn, w, area, tensile_strength, fracture_energy)
+        snap = check_softening(bonds.kn, w, area, tensile_strength, fracture_energy)
+        g2 = 2.0 * fracture_energy * area
     else:
         u0, uf = f8(0), f8(0)
+        g2 = f8(0)
+    if fracture_criterion not in FRACTURE_CRITERIA:
+        raise DemInputError(f"fracture criterion must be one of {FRACTURE_CRITERIA}, got {fracture_criterion!r}")
+    by_stress = fracture == "softening" and fracture_criterion == "stress"
+    if by_stress:
+        if mesh is None or E is None or nu is None:
+            raise DemInputError("the stress fracture criterion needs the virtual mesh and E, nu")
+        u0 = np.full(M, NOT_INITIATED)
+        uf = np.full(M, NOT_INITIATED)
     if not (shear_strength >= 0 and shear_friction >= 0):
         raise DemInputError("shear_strength and shear_friction must be >= 0")
     if mesh is not None:
@@ -179,34 +204,40 @@ def make_bond_part(bonds: Bonds, n: int, *, mesh: VirtualMesh | None = None, E=N
             np.zeros((T, 4)), f8(T), bonds.rest_length.copy(), bonds.rest_angle.copy(), f8(n), f8(n),
             np.ones(T), every, np.cos(beta0), np.sin(beta0), beta0.copy(),
             mesh.area.copy() if mesh is not None else f8(0), f8(T),
-            float(lam + 2.0 * mu / 3.0) if plasticity == "reduced-stiffness" else 0.0)
+            float(lam + 2.0 * mu / 3.0) if plasticity == "reduced-stiffness" else 0.0,
+            float(tensile_strength), g2)
     bending = bool(M) and bool(np.any(bonds.kb > 0))
-    kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending, bool(broken_contact))
+    kernel = _make_kernel(plasticity, fracture != "none", threads > 1, bending, bool(broken_contact), by_stress)
     part = ForcePart(kernel=kernel, data=data, particle_index_fields=(0, 1, 20),
                      particle_data_fields=(31, 32), max_stiffness=float(max_stiffness),
                      name=f"bonds[{plasticity},{fracture}]")
     return BondedPart(force_part=part, bonds=bonds, plasticity=plasticity, fracture=fracture,
-                      data=data, snap_back=snap)
+                      data=data, snap_back=snap, fracture_criterion=fracture_criterion)
 
 
 _KERNELS = {}
 
 
-def _make_kernel(plasticity, fracture, parallel, bending, broken_contact=True):
-    # broken_contact only matters with fracture; the default keeps the 4-entry key
-    key = (plasticity, fracture, parallel, bending) + (("no-broken-contact",) if fracture and not broken_contact else ())
+def _make_kernel(plasticity, fracture, parallel, bending, broken_contact=True, by_stress=False):
+    # the defaults keep the 4-entry key; options only matter with fracture
+    key = ((plasticity, fracture, parallel, bending)
+           + (("no-broken-contact",) if fracture and not broken_contact else ())
+           + (("by-stress",) if by_stress else ()))
     if key in _KERNELS:
         return _KERNELS[key]
     step = make_bond_step(fracture, plasticity.startswith("reduced-stiffness"), parallel, bending, broken_contact)
     PL = {"none": 0, "reduced-stiffness": 1, "reduced-stiffness-thesis": 1, "permanent-set": 2}[plasticity]
     BULK = plasticity == "reduced-stiffness"   # the triangles give back the bulk the bonds lost
+    BY_STRESS = bool(by_stress)
 
     @njit
     def kernel(pos, vel, rot, omega, force, moment, t, dt, data):
         (bi, bj, L0, beta0, kn, kb, kfac, width, u0, uf, shear_c, shear_mu, umax, damage, broken,
          log_t, log_xy, log_cause, layout, counter, tri, Dm_inv, btri, mu, lam, sy, hard, eps_p, alpha,
-         L0r, b0r, nsum, ncnt, tfac, every, rc, rs, rdir, area0, kbulk, bulk) = data
+         L0r, b0r, nsum, ncnt, tfac, every, rc, rs, rdir, area0, kbulk, bulk, ft, g2) = data
         dpl = 0.0
+        if BY_STRESS:
+            stress_initiation(pos, bi, bj, L0, rc, rs, kn, u0, uf, umax, broken, tri, Dm_inv, btri, mu, lam, ft, g2)
         if PL != 0:
             if counter[0] % every == 0:
                 if PL == 1:

@@ -57,6 +57,73 @@ def build_packing(scene: Scene, polygons):
                               fit=d.fit if d.lattice_angle == 0 else "none")
 
 
+def packing_mesh(pack):
+    """The virtual mesh (dem.stress) of a packing: a mesh packing's own triangles (its bonds
+    are their edges, so stress recovery and the bonds' area shares see the same cells), or
+    the Delaunay mesh of a lattice's centres without the triangles that span gaps."""
+    import dem.stress as stz
+
+    R = pack.radius
+    if pack.triangles is None:
+        return stz.virtual_mesh(pack.position, R, BOND_TOLERANCE * float(R.min()))
+    X = np.ascontiguousarray(pack.position)
+    tri = pack.triangles
+    a, b, c = X[tri[:, 0]], X[tri[:, 1]], X[tri[:, 2]]
+    Dm = np.stack([np.column_stack([b[:, 0] - a[:, 0], c[:, 0] - a[:, 0]]),
+                   np.column_stack([b[:, 1] - a[:, 1], c[:, 1] - a[:, 1]])], axis=1)
+    return stz.VirtualMesh(reference=X, triangles=np.ascontiguousarray(tri),
+                           Dm_inv=np.ascontiguousarray(np.linalg.inv(Dm)), area=0.5 * np.abs(np.linalg.det(Dm)))
+
+
+def calibrate_packing(pack, bonds, kn, ks, E, nu, mesh):
+    """(bonds, fracture_width or None): per-bond stiffness so that the packing has E and nu.
+
+    Fitted lattices: one kn per direction family (dem.lattice.calibrate_families). Mesh
+    packings: the dual-cell rule kn_b = kn sqrt(3) h_b / L_b (dem.lattice.mesh_bond_stiffness),
+    with the fracture section that gives every bond the same initiation strain."""
+    import dem.bonds as bd
+    import dem.lattice as lt
+
+    R = pack.radius
+    if pack.kind == "mesh":
+        kn_b, ks_b, section = lt.mesh_bond_stiffness(pack.position, bonds.pairs, pack.triangles, kn, ks)
+        # kn_b follows the bonds' own order (make_bonds sorts its pairs): rebuild from those
+        return bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks_b, triangles=mesh.triangles), section
+    if pack.spacing[0] > 0:
+        kn_b = lt.calibrate_families(bonds, pack.spacing[0] * pack.spacing[1], E, nu)
+        return bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks, triangles=mesh.triangles), None
+    return bonds, None
+
+
+def _elastic_platens(scene: Scene, pack, bonds, fracture_width):
+    """Fracture widths with the bonds near the loaded groups (dem.elastic_platens, m) and the
+    supports (dem.elastic_supports, m) made unbreakable (width inf:
+    the initiation opening f_t w / kn is never reached). The loads act through steel
+    platens in the experiments (Schlangen 1993) and concrete's compressive strength
+    (~10 f_t) keeps the concrete under them from crushing; a tension-only lattice splits
+    under the inner platen (10/11 of the load, 12.5 mm from the notch: measured, a crack
+    from the platen to the notch's face). Supports: dem.elastic_supports (the fixed discs
+    of a rigid support make an edge singularity that cracks first in a fine or rotated
+    lattice, measured); a wide zone there stops a crack that runs into it at its edge."""
+    import dem.packing as pk
+    from .. import geometry
+
+    params = dict(scene.geometry.parameters)
+    d = scene.dem
+    loaded = list(scene.loads.lever.groups if scene.loads.lever else ())
+    loaded += [p.group for p in scene.loads.point if p.group is not None]
+    groups = [(g, d.elastic_platens) for g in loaded] + [(s.group, d.elastic_supports) for s in scene.supports]
+    mid = 0.5 * (pack.position[bonds.pairs[:, 0]] + pack.position[bonds.pairs[:, 1]])
+    near = np.zeros(bonds.m, dtype=bool)
+    for g, reach in groups:
+        if reach > 0:
+            segs = geometry.curve_segments(scene.geometry.file, params, group=g)
+            near[pk.particles_near_segments(mid, reach, segs)] = True
+    w = (bonds.width if fracture_width is None else np.asarray(fracture_width, float)).copy()
+    w[near] = np.inf
+    return w
+
+
 def continuum_system(scene: Scene):
     import dem
     import dem.bonded
@@ -78,15 +145,24 @@ def continuum_system(scene: Scene):
             pairs = pack.bonds
         else:
             pairs = bd.find_bonds(pack.position, R, BOND_TOLERANCE * float(R.min()))
-        mesh = stz.virtual_mesh(pack.position, R, BOND_TOLERANCE * float(R.min()))
+        mesh = packing_mesh(pack)
         bonds = bd.make_bonds(pack.position, R, pairs, kn, ks, triangles=mesh.triangles)
-        if pack.kind != "mesh" and pack.spacing[0] > 0:
-            kn_b = lt.calibrate_families(bonds, pack.spacing[0] * pack.spacing[1], m.E, m.nu)
-            # kn_b follows the bonds' own order (make_bonds sorts its pairs): rebuild from those
-            bonds = bd.make_bonds(pack.position, R, bonds.pairs, kn_b, ks, triangles=mesh.triangles)
+        bonds, fracture_width = calibrate_packing(pack, bonds, kn, ks, m.E, m.nu, mesh)
+        if (scene.dem.elastic_platens > 0 or scene.dem.elastic_supports > 0) and m.tensile_strength > 0:
+            fracture_width = _elastic_platens(scene, pack, bonds, fracture_width)
         if pack.cell is not None and scene.supports:
+            old_pairs = bonds.pairs
             pack, bonds, mesh = _face_anchors(scene, pack, bonds, mesh)
             R = pack.radius
+            if fracture_width is not None and bonds.m != len(old_pairs):
+                # the anchors' half fibres are the support's: they never break
+                key = lambda q: q[:, 0] * pack.n + q[:, 1]
+                width = np.full(bonds.m, np.inf)
+                pos_old = {int(k): i for i, k in enumerate(key(old_pairs))}
+                for b, k in enumerate(key(bonds.pairs)):
+                    if int(k) in pos_old:
+                        width[b] = fracture_width[pos_old[int(k)]]
+                fracture_width = width
         if scene.dem.regions:
             # a second material: the bonds of each region carry its stiffness (E_region / E)
             mid = 0.5 * (pack.position[bonds.pairs[:, 0]] + pack.position[bonds.pairs[:, 1]])
@@ -136,11 +212,12 @@ def continuum_system(scene: Scene):
         particles.material[:] = classes
     try:
         part = dem.bonded.make_bond_part(
-            bonds, n, mesh=mesh if plasticity != "none" else None, E=m.E, nu=m.nu, plasticity=plasticity,
+            bonds, n, mesh=mesh if plasticity != "none" or scene.dem.fracture_criterion == "stress" else None,
+            E=m.E, nu=m.nu, plasticity=plasticity, fracture_criterion=scene.dem.fracture_criterion,
             yield_stress=m.yield_stress or 0.0, hardening=m.hardening, fracture=fracture,
             tensile_strength=m.tensile_strength, fracture_energy=m.fracture_energy,
             threads=scene.dem.threads, max_stiffness=kmax * contact["dt_stiffness_factor"],
-            broken_contact=not contact["on"])
+            broken_contact=not contact["on"], fracture_width=fracture_width)
     except dem.DemInputError as exc:
         raise InputError(f"dem: {exc}") from None
     parts = [part.force_part]
@@ -153,6 +230,8 @@ def continuum_system(scene: Scene):
         w1 = first_frequency(K, particles.mass, particles.inertia, fixed)
         damping_c = 2.0 * scene.dem.damping * w1
         parts.append(dem_control.make_mass_damping_part(particles.mass, damping_c))
+    if scene.dem.local_damping > 0:
+        parts.append(dem_control.make_local_damping_part(scene.dem.local_damping))  # last: damps the sum
     system = dem.System(particles=particles, gravity=gravity, loads=loads, parts=tuple(parts),
                         materials=materials, contacts=contact["on"],
                         exclusion=dem.bonded.contact_exclusion(part) if contact["on"] else None,
@@ -165,13 +244,14 @@ def continuum_system(scene: Scene):
         "dem_continuum": {"unit_weight": gamma, "corrected_unit_weight": gamma_star, "body_area": body_area,
                           "kn": float(kn), "ks": float(ks), "kn_calibrated_range": [float(bonds.kn.min()), float(bonds.kn.max())],
                           "bond_model": scene.dem.bond_model, "plasticity": plasticity, "fracture": fracture,
+                          "fracture_criterion": scene.dem.fracture_criterion,
                           "fixed_discs": int(fixed[:, :2].any(axis=1).sum()),
                           "critical_dt_single_spring": 2.0 * math.sqrt(m_min / float(bonds.kn.max())),
                           "critical_dt_assembled": 2.0 * math.sqrt(m_min / kmax) if kmax > 0 else None,
                           "critical_dt_gershgorin": 2.0 * math.sqrt(m_min / k_bound) if k_bound > 0 else None,
                           "critical_dt_method": "lanczos" if n <= EXACT_DT_LIMIT else "gershgorin",
                           "self_contact": contact,
-                          "damping": {"ratio": scene.dem.damping, "first_frequency": w1, "mass_coefficient": damping_c}},
+                          "damping": {"ratio": scene.dem.damping, "local": scene.dem.local_damping, "first_frequency": w1, "mass_coefficient": damping_c}},
     }
     post = ContinuumPost(scene, pack, mesh, part, particles, lever=lever, stiffness=K)
     r_disc = float((R[pack.cell > 0] if pack.cell is not None else R).min())   # not the face anchors'
@@ -536,8 +616,9 @@ class ContinuumPost:
                                   "first_break": float(np.min(log["time"])) if len(log["time"]) else None}
             notch = _notch(self.scene)
             if notch is not None:
-                half_width = 0.5 * self.part.bonds.width[log["bond"]]
-                w.meta["fracture"]["crack"] = crack_metrics(log, notch[0], notch[1], half_width, bbox=notch[2])
+                # the packing's spacing near the crack (2 R on a lattice; mesh discs are smaller)
+                half_length = 0.5 * self.part.bonds.rest_length[log["bond"]]
+                w.meta["fracture"]["crack"] = crack_metrics(log, notch[0], notch[1], half_length, bbox=notch[2])
 
 
 def _notch(scene: Scene):
@@ -571,12 +652,14 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
 
     Main crack: the cluster of broken-bond midpoints (linked when closer than 3 R, R the
     median radius of the discs of the broken bonds) that holds the broken bond nearest the
-    notch tip (radius: (B,) half widths (R_i + R_j) / 2 of the broken bonds, m).
+    notch tip (radius: (B,) half lengths L_b / 2 of the broken bonds, m: R on a lattice).
     start: its earliest bond; end: its point farthest from the tip; kink angle:
     direction of the least-squares line through the tip and the cluster's points at
     2 R .. kink_length x ligament from it, counter-clockwise from the notch axis in degrees
     (for a notch cut down from the top face, positive = toward +x); ligament = distance
-    from the tip along the axis to the opposite face of the bounding box."""
+    from the tip along the axis to the opposite face of the bounding box.
+    opposite_face_reach: [min, max] coordinate along that face of the cluster's bonds
+    within 2 R of it (x for the bottom face), or None where the crack does not reach it."""
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
@@ -604,11 +687,20 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
     if near.sum() >= 2:
         v = pts[near] - tip
         _, _, vt = np.linalg.svd(v, full_matrices=False)
-        d = vt[0] if np.dot(vt[0], axis) >= 0 else -vt[0]
+        # oriented away from the tip (toward the points), not along the axis: a crack that
+        # leaves nearly square to the axis would flip sign on round-off otherwise
+        d = vt[0] if np.dot(vt[0], v.mean(axis=0)) >= 0 else -vt[0]
         kink = math.degrees(math.atan2(axis[0] * d[1] - axis[1] * d[0], float(np.dot(axis, d))))
     end = pts[far]
     face_gap = {"bottom": end[1] - y0, "top": y1 - end[1], "left": end[0] - x0, "right": x1 - end[0]}
     face = min(face_gap, key=face_gap.get)
+    # where the main crack meets the face the notch points at: the range, along that face,
+    # of its bonds within 2 R of it (None if it does not reach it)
+    gap_to = {"bottom": pts[:, 1] - y0, "top": y1 - pts[:, 1], "left": pts[:, 0] - x0, "right": x1 - pts[:, 0]}
+    opposite = ("bottom" if axis[1] < 0 else "top") if abs(axis[1]) >= abs(axis[0]) else ("left" if axis[0] < 0 else "right")
+    on = gap_to[opposite] <= 2.0 * Rb
+    along = pts[on, 0] if opposite in ("bottom", "top") else pts[on, 1]
+    reach = [float(along.min()), float(along.max())] if on.any() else None
     return {"broken_bonds": int(len(t)), "main_crack_bonds": int(main.sum()), "clusters": int(ncomp),
             "radius": Rb, "notch_tip": [float(v) for v in tip], "notch_axis": [float(v) for v in axis],
             "ligament": ligament,
@@ -616,7 +708,8 @@ def crack_metrics(log, tip, axis, radius, bbox, kink_length: float = 0.2) -> dic
             "start_distance": float(dd[first]), "start_distance_R": float(dd[first] / Rb),
             "end": [float(v) for v in end], "end_face": face, "end_face_gap": float(face_gap[face]),
             "end_face_gap_R": float(face_gap[face] / Rb), "end_time": float(tt[far]),
-            "kink_angle_deg": kink, "kink_length": float(kink_length * ligament)}
+            "kink_angle_deg": kink, "kink_length": float(kink_length * ligament),
+            "opposite_face": opposite, "opposite_face_reach": reach}
 
 
 def _eye(n):
