@@ -64,13 +64,43 @@ def test_s_beam_j2_follows_the_fem_collapse(tmp_path, cli_module, model):
     (B swinging by ~0.2 m) or a model that stops early fails this by an order of magnitude.
     """
     run = tmp_path / model
-    r = cli_module("run", "s-beam-j2", "--method", "dem", "--out", run, "--set", f"dem.plasticity={model}")
+    # like with like: the FEM has no contact, and from ~0.9 s its folding arm passes through
+    # the lower half-ring (the DEM without contact: unjoined discs 2 R into each other at
+    # 0.99 s). So the DEM runs without self contact here; the default (contact on) is
+    # checked below to stop that pass-through, which is where the two must part.
+    r = cli_module("run", "s-beam-j2", "--method", "dem", "--out", run, "--set", f"dem.plasticity={model}",
+                   "--set", "dem.self_contact=false")
     assert r.returncode == 0, r.stderr
     rel, final, t_end = _rel_l2_vs_fem(run)
     print(model, "rel L2 of B uy vs FEM", rel, "final", final)
     assert t_end == pytest.approx(1.0)
     assert rel < 0.05
     assert final == pytest.approx(FEM_B_UY[-1], rel=0.05)
+
+
+@pytest.mark.slow
+def test_s_beam_j2_folds_onto_itself_with_contact(tmp_path, cli_module):
+    """The same collapse with the default self contact (dem.self_contact): the folding arm
+    reaches the lower half-ring near 0.9 s and rests on it instead of passing through.
+    Measured (2026-12-13, reduced-stiffness): without contact the smallest gap between
+    unjoined discs is -1.99 R at 0.99 s (interpenetrated, as the contact-free FEM); with
+    it -0.076 R (largest overlap at any step 0.14 R), and B ends at uy -4.97 m, ux -1.64 m
+    (FEM, passing through: -4.39 m, -0.81 m). Asserted: the run is ok, the smallest gap
+    stays above -0.5 R (the sweep's interpenetration bound: a disc inside a hexagonal lattice
+    overlaps a neighbour by >= 0.85 R) and the histories agree with the contact-free
+    reference before the contact (rel L2 < 0.05 up to 0.8 s)."""
+    import json
+
+    run = tmp_path / "contact"
+    r = cli_module("run", "s-beam-j2", "--method", "dem", "--out", run)
+    assert r.returncode == 0, r.stderr
+    sc = json.loads((run / "meta.json").read_text())["self_contact"]
+    print("self contact", sc)
+    assert not sc["interpenetrated"] and sc["min_gap_R"] > -0.5, sc
+    t, uy = _probe(run, "B", "uy")
+    keep = FEM_T <= 0.8 + 1e-9
+    a = np.interp(FEM_T[keep], t, uy)
+    assert np.linalg.norm(a - FEM_B_UY[keep]) / np.linalg.norm(FEM_B_UY[keep]) < 0.05
 
 
 @pytest.mark.slow
