@@ -34,7 +34,11 @@ def resolution_of(meta: dict) -> tuple[str, float | None, int | None]:
     if meta.get("method") == "fem":
         return f"h={res.get('mesh_size')} P{res.get('degree', '?')}", res.get("mesh_size"), res.get("dofs")
     if meta.get("method") == "dem":
-        return f"R={res.get('radius')}", res.get("radius"), res.get("particles")
+        d = (meta.get("resolved_scene") or {}).get("dem", {}) if isinstance(meta.get("resolved_scene"), dict) else {}
+        tags = [d["packing"]] if d.get("packing") not in (None, "hexagonal") else []
+        if d.get("fit") not in (None, "spacing") and d.get("packing") != "mesh":
+            tags.append(f"fit={d['fit']}")
+        return " ".join([f"R={res.get('radius')}"] + tags), res.get("radius"), res.get("particles")
     return "SDOF", None, None
 
 
