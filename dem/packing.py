@@ -64,7 +64,7 @@ class Packing:
     bonds: (M, 2) int64 for mesh packings (the mesh edges), None for lattices (find them
         with dem.bonds.find_bonds).
     cell: (N,) m^2, the area each disc stands for where it is not the same for all
-        (fit = "nodes": half a cell on the faces; 0 for the face anchors that
+        (mesh: a third of each adjacent triangle; fit = "nodes": half a cell on the faces; 0 for the face anchors that
         compare.runners.dem_continuum adds on supported faces), else None (every disc: dx dy).
     triangles: (T, 3) int64 for mesh packings (the mesh's triangles, counter-clockwise,
         in the packing's numbering), None for lattices.
@@ -267,9 +267,12 @@ def mesh_packing(nodes, triangles, radius_factor: float = 0.5) -> Packing:
     a, b, c = x[t[:, 0]], x[t[:, 1]], x[t[:, 2]]
     cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     t = np.where((cross < 0)[:, None], t[:, [0, 2, 1]], t)
+    # each node stands for a third of each of its triangles (the lumped mass of linear triangles)
+    cell = np.zeros(x.shape[0])
+    np.add.at(cell, t.ravel(), np.repeat(np.abs(cross) / 6.0, 3))
     return Packing(position=x, radius=radius_factor * shortest, kind="mesh",
                    represented_area=float(0.5 * np.abs(cross).sum()), bonds=e,
-                   triangles=np.ascontiguousarray(t))
+                   triangles=np.ascontiguousarray(t), cell=cell)
 
 
 def particles_near_segments(position, radius, segments, distance_factor: float = 1.0,

@@ -228,37 +228,39 @@ def _report(label, meta):
 
 @pytest.mark.slow
 def test_notched_beam_crack_path(tmp_path, cli_module):
-    """The default notched-beam: graded Delaunay mesh packing (3211 discs), initiation on the
-    normal stress of the bonds' triangles (dem.fracture.stress_initiation), Gf 0.5 mJ/m^2
-    (nearly brittle), CMSD servo with local damping, bonds within 15 mm of the loading
-    platens and 5 mm of the supports elastic; 0.35 s, ~47 s wall on one core (34 s solve).
+    """The default notched-beam: graded Delaunay mesh packing (3211 discs, masses by nodal
+    tributary area), initiation on the normal stress of the bonds' triangles
+    (dem.fracture.stress_initiation), Gf 0.5 mJ/m^2 (nearly brittle), CMSD servo with local
+    damping, bonds within 15 mm of the loading platens and 5 mm of the supports elastic;
+    0.8 s, ~130 s wall on one core (86 s solve, 31 s output).
 
     Measured: the first bond breaks at the notch root's RIGHT corner (0.2225, 0.0812), 2.8 mm
-    from the root's centre, at 0.098 s (peak 72.9 N/m at 0.134 s). The crack leaves the
+    from the root's centre, at 0.098 s (peak 71.3 N/m at 0.122 s). The crack leaves the
     notch nearly square to its axis, kink +83 deg (toward the inner support; LEFM's
     maximum-hoop-stress kink for a shear-loaded crack is 70.5 deg), curves down past the
-    inner support on its right and reaches (0.2511, 0.0093) by 0.35 s: beyond the support
-    platen (0.235..0.245), 9 mm above the bottom face (5 mm by 0.5 s, (0.2537, 0.0053);
-    the last ligament above a support is in compression, so it closes slowly), as in
-    Schlangen's experiment and Schlangen & Garboczi's random lattice. A flexural crack
-    grows from the bottom face at x 0.18 toward the inner load platen meanwhile. The CMSD
-    is monotonic through the peak and the load falls to 23% of it. With the axial-strain
-    criterion instead the crack ran INTO the support (end (0.2382, 0.0152), kink +19.7;
-    measured): the strain counts the Poisson part of the strut's compression.
+    inner support on its right: (0.2488, 0.0090) by 0.35 s, then, the last ligament above
+    the support being in compression, slowly to (0.2534, 0.0026) at 0.63 s: beyond the
+    support platen (0.235..0.245) and within the last bond layer of the bottom face (the
+    crack zone's spacing is 2.5 mm), as in Schlangen's experiment and Schlangen &
+    Garboczi's random lattice. A flexural crack grows from the bottom face at x 0.18
+    toward the inner load platen meanwhile. The CMSD is monotonic through the peak and the
+    load falls to 25% of it. With the axial-strain criterion instead the crack ran INTO the
+    support (end (0.2382, 0.0152) at 0.25 s, kink +19.7; measured): the strain counts the
+    Poisson part of the strut's compression.
     Asserted: start within 2 crack-zone spacings (5 mm) of the root's centre; kink between
     +45 and +120 deg (strongly inclined toward the inner support; the strain criterion's
-    +19.7 fails it); end beyond the inner support platen (x > 0.245) and within 15 mm of
-    the bottom face (measured 9.3 mm; the strain criterion's end, 15.2 mm above the
-    platen at x 0.238, fails it); kinetic energy below 1% of the peak elastic energy
-    after the ramp (0.05 s) (0.47%: the crack grows quasi-statically); CMSD never decreases
-    after the peak and the end load is below 50% of the peak.
+    +19.7 fails it); end beyond the inner support platen (x > 0.245) and within 4 mm (1.6
+    spacings: the last bond layer, measured 2.6 mm) of the bottom face; kinetic energy
+    below 1% of the peak elastic energy after the ramp (0.05 s) (the crack grows
+    quasi-statically); CMSD never decreases after the peak and the end load is below 50%
+    of the peak.
     """
     meta, cracks, energy, curve = _run(cli_module, tmp_path / "nb")
     _report("mesh", meta)
     c = meta["fracture"]["crack"]
     assert c["start_distance"] < 0.005, c
     assert 45.0 < c["kink_angle_deg"] < 120.0, c
-    assert c["end"][0] > 0.245 and c["end"][1] < 0.015, c
+    assert c["end"][0] > 0.245 and c["end_face"] == "bottom" and c["end_face_gap"] < 0.004, c
     peak_elastic = max(e for _, _, e in energy)
     assert max(k for t, k, _ in energy if t > 0.05) < 0.01 * peak_elastic
     k = int(np.argmax(curve["force"]))
@@ -287,7 +289,7 @@ def test_notched_beam_hexagonal_lattice_bias(tmp_path, cli_module):
     straight line 60 +- 2 deg from the vertical (its row line); both end beyond the inner
     support platen (x > 0.245).
     """
-    hexagonal = ("--set", "dem.packing=hexagonal", "--set", "dem.radius=0.0025")
+    hexagonal = ("--set", "dem.packing=hexagonal", "--set", "dem.radius=0.0025", "--set", "time.end=0.35")
 
     def first_line(cracks, below):
         pts = np.array([(x, y) for _, x, y in cracks if y < below][:6])

@@ -150,7 +150,7 @@ def continuum_system(scene: Scene):
         bonds, fracture_width = calibrate_packing(pack, bonds, kn, ks, m.E, m.nu, mesh)
         if (scene.dem.elastic_platens > 0 or scene.dem.elastic_supports > 0) and m.tensile_strength > 0:
             fracture_width = _elastic_platens(scene, pack, bonds, fracture_width)
-        if pack.cell is not None and scene.supports:
+        if pack.cell is not None and pack.kind != "mesh" and scene.supports:
             old_pairs = bonds.pairs
             pack, bonds, mesh = _face_anchors(scene, pack, bonds, mesh)
             R = pack.radius
