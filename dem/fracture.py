@@ -44,6 +44,7 @@ import numpy as np
 from numba import njit
 
 from .errors import DemInputError
+from .stress import triangle_F
 
 CAUSE_NONE, CAUSE_TENSION, CAUSE_SHEAR = 0, 1, 2
 CRACK_AREA_FACTOR = 1.5     # kappa, see the module docstring
@@ -101,18 +102,6 @@ NOT_INITIATED = 1e30   # u0 of a bond whose initiation is left to stress_initiat
 
 
 @njit(cache=True)
-def _triangle_F(pos, tri, Dm_inv, t):
-    i, j, k = tri[t, 0], tri[t, 1], tri[t, 2]
-    a11 = pos[j, 0] - pos[i, 0]
-    a12 = pos[k, 0] - pos[i, 0]
-    a21 = pos[j, 1] - pos[i, 1]
-    a22 = pos[k, 1] - pos[i, 1]
-    m = Dm_inv[t]
-    return (a11 * m[0, 0] + a12 * m[1, 0], a11 * m[0, 1] + a12 * m[1, 1],
-            a21 * m[0, 0] + a22 * m[1, 0], a21 * m[0, 1] + a22 * m[1, 1])
-
-
-@njit(cache=True)
 def stress_initiation(pos, bi, bj, L0, rc, rs, kn, u0, uf, umax, broken, tri, Dm_inv, btri, mu, lam, ft, g2):
     """Initiation on the continuum's normal stress instead of the bond's axial strain.
 
@@ -141,7 +130,7 @@ def stress_initiation(pos, bi, bj, L0, rc, rs, kn, u0, uf, umax, broken, tri, Dm
             t = btri[b, q]
             if t < 0:
                 continue
-            F11, F12, F21, F22 = _triangle_F(pos, tri, Dm_inv, t)
+            F11, F12, F21, F22 = triangle_F(pos, tri, Dm_inv, t)
             E11 = 0.5 * (F11 * F11 + F21 * F21 - 1.0)
             E22 = 0.5 * (F12 * F12 + F22 * F22 - 1.0)
             E12 = 0.5 * (F11 * F12 + F21 * F22)
