@@ -76,6 +76,18 @@ def _pair(gap, v0, broken):
     return st, part
 
 
+def _approaching_broken_pair(v0=0.1):
+    """A broken bond's two discs 0.2 R apart approaching at v0 each, with contact on:
+    (v0, m, dt = 0.1 of the pair's critical step, t_end past one rebound, state, part, system)."""
+    st, part = _pair(0.2 * R, v0, broken=True)
+    m = st.mass[0]
+    dt = 0.05 * 2 * math.sqrt(0.5 * m / KN)
+    t_end = 0.2 * R / (2 * v0) + 4 * math.pi * math.sqrt(0.5 * m / KN)
+    on = System(particles=st, parts=(part.force_part,), materials=(Material(kn=KN),),
+                exclusion=contact_exclusion(part))
+    return v0, m, dt, t_end, st, part, on
+
+
 def test_broken_bond_pair_repels_as_contact():
     """(a) A broken bond's two discs pressed together (approaching at v0 = 0.1 m/s each) bounce
     off each other by contact: linear spring, no dashpot, so the relative velocity reverses
@@ -86,13 +98,7 @@ def test_broken_bond_pair_repels_as_contact():
     sampling of the closest approach; the stepper's own record of the largest overlap agrees,
     and a max_overlap bound below it stops the run). The bond part adds nothing (broken_contact=False): with
     contact off the discs pass through each other with unchanged velocities (exactly)."""
-    v0 = 0.1
-    st, part = _pair(0.2 * R, v0, broken=True)
-    m = st.mass[0]
-    dt = 0.05 * 2 * math.sqrt(0.5 * m / KN)
-    t_end = 0.2 * R / (2 * v0) + 4 * math.pi * math.sqrt(0.5 * m / KN)
-    on = System(particles=st, parts=(part.force_part,), materials=(Material(kn=KN),),
-                exclusion=contact_exclusion(part))
+    v0, m, dt, t_end, st, part, on = _approaching_broken_pair()
     gaps = []
     res = dem.simulate(on, t_end, dt=dt, output_every=dt, energy_tolerance=0.0,
                        progress=None, snapshot_every=dt)
@@ -162,13 +168,7 @@ def test_reordering_keeps_the_exclusion():
         assert res.model["exclusion"] == ("releasable" if fracture else "static")
         assert np.all(res.counts["contacts"] == 0)
         assert np.abs(res.state.position - ref.state.position).max() < 1e-12
-    v0 = 0.1
-    st, part = _pair(0.2 * R, v0, broken=True)
-    m = st.mass[0]
-    dt = 0.05 * 2 * math.sqrt(0.5 * m / KN)
-    t_end = 0.2 * R / (2 * v0) + 4 * math.pi * math.sqrt(0.5 * m / KN)
-    on = System(particles=st, parts=(part.force_part,), materials=(Material(kn=KN),),
-                exclusion=contact_exclusion(part))
+    v0, m, dt, t_end, st, part, on = _approaching_broken_pair()
     res = dem.simulate(on, t_end, dt=dt, output_every=t_end / 20, energy_tolerance=0.0, sort_every=3)
     assert np.allclose(res.state.velocity[:, 0], [-v0, v0], rtol=5e-3)
 
@@ -229,12 +229,6 @@ def test_parallel_contact_kernel_keeps_the_exclusion():
         assert res.model["threads"] == 2
         assert np.array_equal(res.state.position, ref.state.position)
         assert np.all(res.counts["contacts"] == 0)
-    v0 = 0.1
-    st, part = _pair(0.2 * R, v0, broken=True)
-    m = st.mass[0]
-    dt = 0.05 * 2 * math.sqrt(0.5 * m / KN)
-    t_end = 0.2 * R / (2 * v0) + 4 * math.pi * math.sqrt(0.5 * m / KN)
-    on = System(particles=st, parts=(part.force_part,), materials=(Material(kn=KN),),
-                exclusion=contact_exclusion(part))
+    v0, m, dt, t_end, st, part, on = _approaching_broken_pair()
     res = dem.simulate(on, t_end, dt=dt, output_every=t_end / 10, **kw)
     assert np.allclose(res.state.velocity[:, 0], [-v0, v0], rtol=5e-3)
