@@ -624,6 +624,9 @@ def make_bond_step(fracture: bool, scaled: bool, parallel: bool, bending: bool =
             return energy, 0.0
         return step_elastic
 
+    # The serial and the parallel loop both spell out the intact / one dispatch: a shared
+    # @njit helper for it halves the fracture kernel (6.5 -> 3.0 M particle-steps/s at 1e5
+    # discs; inline="always": 1.0), measured 2026-12-13 with benchmarks/dem_bonded_throughput.py.
     if not parallel:
         @njit(fastmath=FASTMATH, error_model="numpy")
         def step(pos, rot, t, bi, bj, L0, rc, rs, kn, kb, kfac, width, u0, uf, shear_c, shear_mu,
