@@ -514,9 +514,17 @@ def load_scene(name_or_path, overrides=(), check_geometry: bool = True) -> Scene
     """Load a built-in scene by name or a TOML file by path, apply `key.path=value` overrides."""
     path = resolve_scene_path(name_or_path)
     raw = read_toml(path)
+    given = set()
     for text in overrides:
         keys, value = parse_override(text) if isinstance(text, str) else text
         _set_path(raw, keys, value, f"--set {'.'.join(keys)}")
+        given.add(tuple(keys))
+    # a time step chosen on the command line replaces the file's choice of the other kind
+    # (dem.dt or dem.dt_factor); both on the command line stays an error
+    dem = raw.get("dem") if isinstance(raw.get("dem"), dict) else None
+    for mine, other in ((("dem", "dt"), "dt_factor"), (("dem", "dt_factor"), "dt")):
+        if dem is not None and mine in given and ("dem", other) not in given:
+            dem.pop(other, None)
     return build_scene(raw, path, check_geometry=check_geometry)
 
 

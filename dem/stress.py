@@ -66,6 +66,10 @@ def virtual_mesh(reference, radius=None, tolerance: float = 0.0, max_edge=None) 
     X = np.ascontiguousarray(np.asarray(reference, dtype=np.float64))
     if X.ndim != 2 or X.shape[1] != 2 or X.shape[0] < 3:
         raise DemInputError(f"reference must be (N >= 3, 2), got {X.shape}")
+    d = X - X.mean(axis=0)
+    if np.linalg.svd(d, compute_uv=False)[-1] <= 1e-9 * max(float(np.abs(d).max()), 1e-300) * np.sqrt(X.shape[0]):
+        raise DemInputError(f"the {X.shape[0]} disc centres lie on one line (a single row): no triangles "
+                            "for stress recovery; the disc radius is too large for the body")
     tri = Delaunay(X).simplices.astype(np.int64)
     a, b, c = X[tri[:, 0]], X[tri[:, 1]], X[tri[:, 2]]
     cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])

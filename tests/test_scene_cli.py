@@ -145,3 +145,25 @@ def test_analytical_run_and_show(tmp_path):
     assert meta["resolved_scene"]["material"]["E"] == 100e6
     r = femdem("show", out)
     assert r.returncode == 0 and "probe A" in r.stdout, r.stdout
+
+
+def test_time_step_on_the_command_line_replaces_the_files_choice():
+    """s-beam's file gives dem.dt_factor; `--set dem.dt=...` replaces it (and the reverse for a
+    file with dem.dt), while both on the command line stay an error naming the key."""
+    s = load_scene("s-beam", overrides=["dem.dt=2e-5"])
+    assert s.dem.dt == 2e-5 and s.dem.dt_factor is None
+    c = load_scene("clamped-beam", overrides=["dem.dt_factor=0.2"])
+    assert c.dem.dt is None and c.dem.dt_factor == 0.2
+    with pytest.raises(InputError, match="dem.dt_factor"):
+        load_scene("s-beam", overrides=["dem.dt=2e-5", "dem.dt_factor=0.2"])
+
+
+def test_radius_too_large_for_the_body_is_bad_input(tmp_path):
+    """A radius that leaves the lattice a single row (clamped beam 0.3 m high, R 0.5 m): no
+    virtual mesh can be built; exit 2, one line naming the radius, not a Qhull traceback."""
+    r = femdem("run", "clamped-beam", "--method", "dem", "--out", tmp_path / "o", "--set", "dem.radius=0.5",
+               "--set", "dem.fit=nodes")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: dem:"), r.stderr
+    assert "radius" in lines[0]
+    assert not (tmp_path / "o").exists()
