@@ -223,6 +223,11 @@ class FemSettings:
     phase_field_length: float | None = _field(None, check=positive,
                                               doc="m; default from material.tensile_strength")
     phase_field_tol: float = _field(1e-4, check=positive, doc="largest nodal change of d in a converged sweep")
+    phase_field_max_sweeps: int = _field(500, check=closed_interval(2, 100000),
+                                         doc="sweeps before a load step is bisected (or, after the last cut, "
+                                             "counted unconverged)")
+    phase_field_max_cuts: int = _field(0, check=closed_interval(0, 10),
+                                       doc="bisections of a load step that does not converge")
     displacements: tuple[PrescribedDisplacement, ...] = ()
 
 

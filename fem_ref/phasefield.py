@@ -27,8 +27,9 @@ Irreversibility:
 
 Alternate minimisation per load step: solve u at fixed d (Newton; the split makes it
 piecewise linear), then d at fixed u, until the largest nodal change of d in a sweep is
-below ``tol`` (default 1e-4) after at least two sweeps; ``max_sweeps`` bounds it (a step that
-hits it is counted in ``Result.unconverged_steps``, not hidden).
+below ``tol`` (default 1e-4) after at least two sweeps; ``max_sweeps`` bounds it. A step that
+hits it is undone and bisected, up to ``max_cuts`` times; one that still does not converge is
+counted in ``Result.unconverged_steps``, not hidden.
 
 Loading:
   ``displacements``: Dirichlet values proportional to the load parameter (displacement control);
@@ -128,6 +129,7 @@ class PhaseFieldProblem:
     probes: Tuple[Probe, ...] = ()
     tol: float = 1e-4
     max_sweeps: int = 500
+    max_cuts: int = 0        # bisections of a load step whose alternate minimisation does not converge
     k_res: float = 1e-6
     fields_dir: Optional[str] = None
     field_every: int = 0  # write u, d every n steps (0: first and last only)
@@ -153,6 +155,10 @@ class PhaseFieldProblem:
             raise FemInputError(f"material.nu: must lie in (-1, 0.5), got {self.nu}")
         if len(self.targets) == 0:
             raise FemInputError("fem.steps: no load steps")
+        if not (isinstance(self.max_sweeps, int) and self.max_sweeps >= 2):
+            raise FemInputError(f"fem.phase_field_max_sweeps: must be an integer >= 2, got {self.max_sweeps!r}")
+        if not (isinstance(self.max_cuts, int) and 0 <= self.max_cuts <= 10):
+            raise FemInputError(f"fem.phase_field_max_cuts: must be an integer in [0, 10], got {self.max_cuts!r}")
         if self.tractions and not self.control:
             raise FemInputError("loads.lever.control: a lever in a phase-field run needs control points")
 
@@ -168,6 +174,7 @@ class PhaseFieldResult:
     external_work: np.ndarray
     sweeps: np.ndarray
     unconverged_steps: int
+    cuts: int                    # bisections of load steps (advance())
     probes: dict                 # name -> {"x","y","ux","uy"} arrays over steps
     ridge: dict                  # nodes that reached d >= RIDGE: x, y, step, t (target at first reach)
     d_max: np.ndarray
@@ -247,12 +254,14 @@ def solve(problem: PhaseFieldProblem, progress=None, comm=None, log=None) -> Pha
     pf = _PhaseField(problem, comm)
     t_setup = _time.perf_counter() - t_start
     for n, target in enumerate(problem.targets):
-        sweeps, converged = pf.load_step(n, target)
+        sweeps, converged, substeps = pf.advance(n, target)
         pf.record(n, target, sweeps)
         if progress is not None:
             progress(n + 1, len(problem.targets))
         if log is not None:
-            log(f"step {n + 1}/{len(problem.targets)} target {target:.6g} sweeps {sweeps}{'' if converged else ' (max)'} "
+            cut = f" in {substeps} substeps" if substeps > 1 else ""
+            log(f"step {n + 1}/{len(problem.targets)} target {target:.6g} sweeps {sweeps}{cut}"
+                f"{'' if converged else ' (max)'} "
                 f"force {pf.out['force'][n]:.6g} d_max {pf.out['dmax'][n]:.4f} surface {pf.out['surface'][n]:.6g} "
                 f"cpu {_time.process_time() - c_start:.1f} s wall {_time.perf_counter() - t_start:.1f} s")
     wall, cpu = _time.perf_counter() - t_start, _time.process_time() - c_start
@@ -497,6 +506,7 @@ class _PhaseField:
             self.field_files.append(path)
             self.d.name, self.u.name = "d", "u"
         self.work, self.F_prev, self.lp_prev = 0.0, 0.0, 0.0
+        self.target_prev, self.cuts = 0.0, 0
 
     # -- one load step ------------------------------------------------------------------------
 
@@ -554,6 +564,65 @@ class _PhaseField:
         vals = self.compat.eval_expression(self.psi_expr, self.msh, self.cells)[:, 0]
         self.H.x.array[self.w0_dofs] = np.maximum(self.H.x.array[self.w0_dofs], vals)
 
+    def advance(self, n, target):
+        """Load step n, from the last converged state to ``target``. A (sub)step whose
+        alternate minimisation does not converge in max_sweeps is undone and bisected,
+        at most max_cuts times (the smallest substep is the step / 2**max_cuts); the
+        external work is summed over the substeps. Returns (sweeps, converged, substeps)."""
+        p = self.p
+        start = self.target_prev
+        todo = [(target, 0)]  # targets still to reach, the next last, with their bisection depth
+        total, substeps, all_converged = 0, 0, True
+        while todo:
+            goal, depth = todo[-1]
+            saved = self._state() if depth < p.max_cuts else None
+            sweeps, converged = self.load_step(n, goal)
+            total += sweeps
+            if not converged and saved is not None:
+                self._restore(saved)
+                mid = 0.5 * (start + goal)
+                todo[-1] = (goal, depth + 1)
+                todo.append((mid, depth + 1))
+                self.cuts += 1
+                continue
+            if not converged:
+                self.unconverged += 1
+                all_converged = False
+            self._book_work(goal)
+            self._commit(n)
+            start, substeps = goal, substeps + 1
+            todo.pop()
+        self.target_prev = target
+        return total, all_converged, substeps
+
+    def _state(self):
+        """What a load step changes, to undo it."""
+        return (self.u.x.array.copy(), self.d.x.array.copy(), self.H.x.array.copy(), self.force,
+                self.lb.array.copy())
+
+    def _restore(self, state):
+        u, d, H, self.force, lb = state
+        self.u.x.array[:] = u
+        self.d.x.array[:] = d
+        self.H.x.array[:] = H
+        self.lb.array[:] = lb
+        self.u.x.scatter_forward()
+        self.d.x.scatter_forward()
+
+    def _book_work(self, target):
+        """External work of the substep just converged (trapezoid in force and load point)."""
+        F, lp, _ = self._force_and_load_point(target)
+        self.work += 0.5 * (F + self.F_prev) * (lp - self.lp_prev)
+        self.F_prev, self.lp_prev = F, lp
+
+    def _commit(self, n):
+        """The converged (sub)step is the new lower bound of d; nodes that reached the ridge
+        are stamped with the scene step n."""
+        d = self.d.x.array
+        self.d_prev = d.copy()
+        newly = (self.first_step < 0) & (d >= RIDGE)
+        self.first_step[newly] = n
+
     def load_step(self, n, target):
         """Alternate minimisation at one target: u at fixed d, then d at fixed u, until
         the largest change of d in a sweep is below tol after at least two sweeps (or
@@ -578,12 +647,7 @@ class _PhaseField:
             if sweeps >= 2 and change < p.tol:
                 converged = True
                 break
-        if not converged:
-            self.unconverged += 1
         self.solve_u(target)  # u consistent with the final d
-        self.d_prev = d.x.array.copy()
-        newly = (self.first_step < 0) & (d.x.array >= RIDGE)
-        self.first_step[newly] = n
         return sweeps, converged
 
     def _force_and_load_point(self, target):
@@ -602,9 +666,7 @@ class _PhaseField:
         p, out, compat, u = self.p, self.out, self.compat, self.u
         F, lp, out["control"][n] = self._force_and_load_point(target)
         out["force"][n], out["load_point"][n] = F, lp
-        self.work += 0.5 * (F + self.F_prev) * (lp - self.lp_prev)
-        self.F_prev, self.lp_prev = F, lp
-        out["work"][n] = self.work
+        out["work"][n] = self.work  # summed over the substeps by advance()
         out["elastic"][n] = compat.assemble_scalar(self.forms["el"], self.comm)
         out["surface"][n] = compat.assemble_scalar(self.forms["surf"], self.comm)
         out["sweeps"][n] = sweeps
@@ -631,12 +693,13 @@ class _PhaseField:
         h_ridge = float(np.mean(self.edges[on_cells])) if on_cells.any() else float("nan")
         notes = []
         if self.unconverged:
-            notes.append(f"{self.unconverged} step(s) reached max_sweeps = {p.max_sweeps} before the damage change "
+            notes.append(f"{self.unconverged} (sub)step(s) reached max_sweeps = {p.max_sweeps} after {p.max_cuts} "
+                         f"bisection(s) before the damage change "
                          f"fell below tol = {p.tol:g}")
         return PhaseFieldResult(
             targets=np.asarray(p.targets, float), force=out["force"], control=out["control"],
             load_point=out["load_point"], elastic=out["elastic"], surface=out["surface"],
-            external_work=out["work"], sweeps=out["sweeps"], unconverged_steps=self.unconverged,
+            external_work=out["work"], sweeps=out["sweeps"], unconverged_steps=self.unconverged, cuts=self.cuts,
             probes=self.probes, ridge=ridge, d_max=out["dmax"], d_nodes=np.column_stack([dnode_x, d.x.array]),
             triangles=np.asarray(c2v, dtype=np.int64), num_cells=int(self.ncells),
             num_dofs=int(len(self.u.x.array) + len(d.x.array)), h_min_band=self.h_min_band, h_ridge=h_ridge,

@@ -104,10 +104,37 @@ def test_sen_shear_crack_kinks_down_and_dissipates_gc(tmp_path, cli):
 
 
 @pytest.mark.fem
+@pytest.mark.slow
+def test_a_step_that_does_not_converge_is_bisected_and_its_work_booked(tmp_path, cli):
+    """fem.phase_field_max_cuts: a load step whose alternate minimisation reaches
+    fem.phase_field_max_sweeps is undone and done again in two halves. The shrunk SEN shear
+    of the test above with the cap at 60 sweeps (the plain run's largest step takes 139):
+    the crack-forming step is cut. Asserted: at least one cut, the log names the substeps;
+    the external work summed over the substeps still closes the energy balance as the plain
+    run does ((W - E_el - Gamma) / W = 0.048 there, 0.045 with 4 cuts; within 0.1 here: a
+    substep's work dropped or booked twice would move it by 10% or more, as the cut step
+    carries most of the dissipation); the path and the dissipated energy as in the test above."""
+    out = tmp_path / "s"
+    meta = _run(cli, "sen-shear", out, f"fem.phase_field_length={COARSE_L}", "fem.steps=40",
+                "fem.phase_field_max_sweeps=60", "fem.phase_field_max_cuts=1")
+    f = meta["fracture"]
+    print(json.dumps({k: v for k, v in f.items() if k != "crack"}, indent=1))
+    assert f["cuts"] >= 1 and f["max_cuts"] == 1 and f["max_sweeps"] == 60
+    assert " in 2 substeps" in (out / "phase_field.log").read_text()
+    assert abs(f["energy_balance_rel"]) < 0.1
+    c = f["crack"]
+    assert c["kink_angle_deg"] == pytest.approx(-70.5, abs=8.0)
+    ratio = f["surface_energy"] / (GC * c["length"] * f["gc_eff_factor"])
+    assert abs(ratio - 1.0) < 0.05
+
+
+@pytest.mark.fem
 @pytest.mark.parametrize("sets, key", [
     (("fem.phase_field_length=1e-5", "geometry.parameters.h_fine=2e-5"), "fem.phase_field_length"),
     (("fem.phase_field_split=spectral",), "fem.phase_field_split"),
     (("fem.phase_field_model=AT1", "fem.phase_field_irreversibility=history"), "fem.phase_field_irreversibility"),
+    (("fem.phase_field_max_cuts=11",), "fem.phase_field_max_cuts"),
+    (("fem.phase_field_max_sweeps=1",), "fem.phase_field_max_sweeps"),
 ])
 def test_bad_phase_field_input_exits_2_naming_the_key(tmp_path, cli, sets, key):
     """A length scale the band's elements cannot resolve (h > l/2), a split the model lacks,

@@ -140,8 +140,9 @@ def run(scene: Scene, out, progress=None):
                 dirichlet=tuple(dirichlet), tractions=tractions, control=control,
                 reaction_group=reaction.group if reaction else None,
                 reaction_component=comp[reaction.component] if reaction else 1,
-                elastic_zones=tuple(zones), tol=f.phase_field_tol, probes=tuple(pf.Probe(p.name, p.at[0], p.at[1])
-                                                                              for p in scene.probes if p.at),
+                elastic_zones=tuple(zones), tol=f.phase_field_tol,
+                max_sweeps=f.phase_field_max_sweeps, max_cuts=f.phase_field_max_cuts,
+                probes=tuple(pf.Probe(p.name, p.at[0], p.at[1]) for p in scene.probes if p.at),
                 fields_dir=str(w.fields_dir), field_every=max(1, f.steps // 10), h_band=h_band)
             with open(w.tmp / "phase_field.log", "w") as logfile:  # one line per load step
                 res = pf.solve(problem, progress=cb, log=lambda line: (logfile.write(line + "\n"), logfile.flush()))
@@ -203,6 +204,8 @@ def _write(w, scene, res, times, problem, l, l_source, irr, h_band, cracks):
             "length_source": l_source, "h_band": h_band, "h_ridge_mean_edge": res.h_ridge,
             "ridge_nodes": int(len(xy)), "sweeps_max": int(res.sweeps.max()), "sweeps_total": int(res.sweeps.sum()),
             "unconverged_steps": int(res.unconverged_steps), "notes": res.notes, "tol": problem.tol,
+            "max_sweeps": problem.max_sweeps, "max_cuts": problem.max_cuts,
+            "cuts": int(res.cuts),
             "surface_energy": float(res.surface[-1]),
             # external work = elastic + surface energy in a quasi-static run, up to what the
             # unstable steps lose (crack jumps release energy the sweeps do not book)
