@@ -288,7 +288,9 @@ def _study_tables(st: dict, where: str) -> tuple[dict, dict, dict]:
 
 
 def _study_runs(st, base, methods, fixed, sweep, zipped, where, version) -> list[RunSpec]:
-    """Every method's runs: the product of its swept keys times the rows of its zipped keys."""
+    """Every method's runs: the product of its swept keys times the rows of its zipped keys.
+    The study's `set` keys apply by the same rule as the swept ones (fem.* to FEM runs only),
+    so a DEM run's resolved scene, and its cache key, do not carry the FEM's settings."""
     runs = []
     for method in methods:
         keys = [k for k in sweep if _applies(k, method)]
@@ -296,7 +298,8 @@ def _study_runs(st, base, methods, fixed, sweep, zipped, where, version) -> list
         zrows = list(zip(*(zipped[k] for k in zkeys))) if zkeys else [()]
         for combo, zrow in itertools.product(itertools.product(*(sweep[k] for k in keys)), zrows):
             overrides = tuple(zip(keys, combo)) + tuple(zip(zkeys, zrow))
-            scene = _derived_scene(base, list(fixed.items()) + list(overrides), where,
+            fixed_here = [(k, v) for k, v in fixed.items() if _applies(k, method)]
+            scene = _derived_scene(base, fixed_here + list(overrides), where,
                                    f"{where} ({method}, {dict(overrides)})")
             resolved = scene.to_dict()
             runs.append(RunSpec(study=st.get("name", base.name), scene_name=scene.name, method=method,

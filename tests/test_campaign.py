@@ -128,3 +128,21 @@ def test_zipped_sweep(tmp_path):
     bad = _write(tmp_path, text.replace("[0.1, 0.2]", "[0.1]"), name="bad.toml")
     r = femdem("campaign", bad, "--out", tmp_path / "o")
     assert r.returncode == 2 and "study[0].zip" in r.stderr, r.stderr
+
+
+PLAIN_NOTCHED_BEAM = ('name = "plain"\ndescription = "x"\n[[study]]\nscene = "notched-beam"\nmethods = ["dem"]\n'
+                      'reference = "none"\nprobe = "load"\n')
+
+
+def test_set_applies_fem_keys_to_fem_runs_only(tmp_path):
+    """A study's `set` follows the sweeps' rule: the cracks campaign's fem.* phase-field keys
+    reach the FEM run and not the DEM run, whose resolved scene (and so its cache key) is the
+    plain scene's, the same as in a study without them."""
+    camp = load_campaign("cracks")
+    runs = {r.method: r for r in camp.runs}
+    assert runs["fem"].raw["fem"]["fracture"] == "phase-field"
+    assert runs["fem"].raw["fem"]["phase_field_split"] == "rankine"
+    plain = load_campaign(_write(tmp_path, PLAIN_NOTCHED_BEAM))
+    dem_plain = [r for r in plain.runs if r.method == "dem"][0]
+    assert runs["dem"].raw == dem_plain.raw and runs["dem"].key == dem_plain.key
+
