@@ -2,6 +2,9 @@
 // sections 4.2-4.3; the standard phase-field verification): a unit square, side L, with a
 // straight notch from the middle of the left edge to the centre. The notch is a slot of width
 // notch_width with a flat root at x = L/2 (a zero-width slit would need duplicated nodes).
+// Miehe's notch is a sharp crack: the slot must be narrow against the phase-field length l.
+// The default 2.5 um is l/6 at l = 0.015 mm; at 10 um (2l/3) the shear crack leaves the root's
+// corner about 6 degrees flatter (docs/phase-field.md has the notch-width study).
 // The crack band is refined: element size h_fine in the box [band_x0, band_x1] x
 // [band_y0, band_y1] (fractions of L), growing to h over band_grow outside it.
 //   tension (Miehe 2010 fig. 7): band along the notch's line, y near L/2, x > L/2;
@@ -12,7 +15,7 @@
 
 DefineConstant[
   L = {1.0e-3, Name "Parameters/L side [m]"},
-  notch_width = {1.0e-5, Name "Parameters/notch_width [m]"},
+  notch_width = {2.5e-6, Name "Parameters/notch_width [m]"},
   h = {5.0e-5, Name "Parameters/h element size [m]"},
   h_fine = {7.5e-6, Name "Parameters/h_fine element size in the band [m]"},
   band_x0 = {0.45, Name "Parameters/band_x0 [L]"},

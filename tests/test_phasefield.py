@@ -60,7 +60,7 @@ def test_sen_tension_crack_runs_straight_and_dissipates_gc(tmp_path, cli):
     that; the kink over h .. 0.1 mm, -4.7 deg, is that zigzag and is not asserted); the end on
     the right face within 2 h; surface energy / (Gc x path length x Gc_eff/Gc) within 5% of 1
     (Gc_eff = Gc (1 + 3h/(8l)) for AT1, Bourdin et al. 2008 / Tanne et al. 2018; measured
-    1.026 on both dolfinx lines)."""
+    1.041 with the 2.5 um notch; 1.026 with the earlier 10 um one)."""
     from compare import cracks
 
     meta = _run(cli, "sen-tension", tmp_path / "t", f"fem.phase_field_length={COARSE_L}", "fem.steps=35")
@@ -80,22 +80,21 @@ def test_sen_tension_crack_runs_straight_and_dissipates_gc(tmp_path, cli):
 def test_sen_shear_crack_kinks_down_and_dissipates_gc(tmp_path, cli):
     """SEN shear (Miehe et al. 2010 fig. 9; top moved right, u_y = 0 on the top, left and
     right edges): the crack leaves the notch downward and curves to the bottom face near
-    the right corner. Reference kink: -70.5 deg, the maximum-hoop-stress direction of a
-    pure mode-II crack (Erdogan & Sih 1963), which this specimen loads at the notch.
-    Shrunk: AT1, spectral split, l = 0.08 mm, 40 steps of 0.4 um.
-    The kink (least-squares direction over h .. 0.1 mm from the tip) depends on l, because
-    the damage zone, about 2 l across, is a sizeable part of that window. Measured:
-    -64.2 deg at l = 0.08 mm, -66.0 at 0.04, -76.4 at 0.02, -70.0 at 0.015 (not
-    converged; the energy criteria and local symmetry give about -75..-77 deg, see
-    docs/phase-field.md). Asserted at this coarse l: within 8 deg of -70.5; this test
-    guards the direction (down, steep), not the converged angle. The end is on the bottom face (within 2 h), right of x = 0.8 mm. Surface
-    energy / (Gc x path length x Gc_eff/Gc) within 5% of 1 (measured 0.979; 1.023 at
-    l = 0.04 mm)."""
+    the right corner. The specimen loads the notch in pure mode II. Reference kink: -75.2 deg,
+    the direction of maximum energy release rate of a kinked mode-II crack (Hussain, Pu &
+    Underwood 1974); local symmetry gives -77.3 deg and the maximum hoop stress -70.5 deg.
+    Shrunk: AT1, spectral split, l = 0.08 mm, 40 steps of 0.4 um, the default 2.5 um notch.
+    The kink is the least-squares direction over h .. 0.1 mm from the tip. Measured here
+    -73.3 deg. The full runs (docs/phase-field.md) give -76.2 deg at l = 0.015 mm (-74.6 with
+    a 1.25 um notch). Asserted: within 5 deg of -75.2, the issue's tolerance; a crack that
+    left the root flatter, as from a blunt 10 um notch (-64.2 deg here), fails. The end is on
+    the bottom face (within 2 h), right of x = 0.8 mm. Surface energy / (Gc x path length x
+    Gc_eff/Gc) within 5% of 1 (measured 0.970)."""
     meta = _run(cli, "sen-shear", tmp_path / "s", f"fem.phase_field_length={COARSE_L}", "fem.steps=40")
     f = meta["fracture"]
     c = f["crack"]
     print(json.dumps(f, indent=1))
-    assert c["kink_angle_deg"] == pytest.approx(-70.5, abs=8.0)
+    assert c["kink_angle_deg"] == pytest.approx(-75.2, abs=5.0)
     # on the bottom face (it reaches the bottom right corner, where the nearest-face label is a tie)
     assert c["end"][1] <= 2 * f["h_band"] and c["end"][0] > 0.8e-3
     ratio = f["surface_energy"] / (GC * c["length"] * f["gc_eff_factor"])
@@ -108,12 +107,13 @@ def test_sen_shear_crack_kinks_down_and_dissipates_gc(tmp_path, cli):
 def test_a_step_that_does_not_converge_is_bisected_and_its_work_booked(tmp_path, cli):
     """fem.phase_field_max_cuts: a load step whose alternate minimisation reaches
     fem.phase_field_max_sweeps is undone and done again in two halves. The shrunk SEN shear
-    of the test above with the cap at 60 sweeps (the plain run's largest step takes 139):
-    the crack-forming step is cut. Asserted: at least one cut, the log names the substeps;
-    the external work summed over the substeps still closes the energy balance as the plain
-    run does ((W - E_el - Gamma) / W = 0.048 there, 0.045 with 4 cuts; within 0.1 here: a
-    substep's work dropped or booked twice would move it by 10% or more, as the cut step
-    carries most of the dissipation); the path and the dissipated energy as in the test above."""
+    of the test above with the cap at 60 sweeps (the plain run's largest step takes 287):
+    the crack-forming steps are cut (measured: 2 cuts). Asserted: at least one cut, the log
+    names the substeps; the external work summed over the substeps still closes the energy
+    balance as the plain run does ((W - E_el - Gamma) / W = 0.028 there, 0.048 with the cuts;
+    within 0.1 here: a substep's work dropped or booked twice would move it by 10% or more,
+    as the cut steps carry most of the dissipation); the path and the dissipated energy as in
+    the test above."""
     out = tmp_path / "s"
     meta = _run(cli, "sen-shear", out, f"fem.phase_field_length={COARSE_L}", "fem.steps=40",
                 "fem.phase_field_max_sweeps=60", "fem.phase_field_max_cuts=1")
@@ -123,7 +123,7 @@ def test_a_step_that_does_not_converge_is_bisected_and_its_work_booked(tmp_path,
     assert " in 2 substeps" in (out / "phase_field.log").read_text()
     assert abs(f["energy_balance_rel"]) < 0.1
     c = f["crack"]
-    assert c["kink_angle_deg"] == pytest.approx(-70.5, abs=8.0)
+    assert c["kink_angle_deg"] == pytest.approx(-75.2, abs=5.0)
     ratio = f["surface_energy"] / (GC * c["length"] * f["gc_eff_factor"])
     assert abs(ratio - 1.0) < 0.05
 
@@ -224,7 +224,7 @@ def test_sen_tension_at2_history_field_runs_straight(tmp_path, cli):
     the shrunk SEN tension specimen (l = 0.08 mm, 35 steps): the crack runs straight to
     the right edge (every vertex within h of y = L/2, end within 2 h of the right face).
     The energy is only printed: AT2 damages the whole strained body a little before the
-    crack forms (no elastic phase), so Gamma / (Gc a Gc_eff/Gc) is above 1 (measured 1.16);
+    crack forms (no elastic phase), so Gamma / (Gc a Gc_eff/Gc) is above 1 (measured 1.19);
     the AT1 tests check the dissipation."""
     from compare import cracks
 
