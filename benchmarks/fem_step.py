@@ -283,6 +283,8 @@ def campaign_cases(name, fraction):
         if r.method != "fem":
             continue
         t, f = r.raw["time"], r.raw["fem"]
+        if f.get("fracture", "none") != "none":  # the phase-field solver has no Newmark/SNES step to time here
+            continue
         dt = f["dt"] if f.get("scheme", "newmark") == "newmark" else t["end"] / f["steps"]
         full = int(round(t["end"] / dt))
         steps = max(1, int(round(fraction * full)))
