@@ -86,7 +86,7 @@ def test_sen_shear_crack_kinks_down_and_dissipates_gc(tmp_path, cli):
     Shrunk: AT1, spectral split, l = 0.08 mm, 40 steps of 0.4 um, the default 2.5 um notch.
     The kink is the least-squares direction over h .. 0.1 mm from the tip. Measured here
     -73.3 deg. The full runs (docs/phase-field.md) give -76.2 deg at l = 0.015 mm (-74.6 with
-    a 1.25 um notch). Asserted: within 5 deg of -75.2, the issue's tolerance; a crack that
+    a 1.25 um notch) and -72.0 at 0.01 mm. Asserted: within 5 deg of -75.2; a crack that
     left the root flatter, as from a blunt 10 um notch (-64.2 deg here), fails. The end is on
     the bottom face (within 2 h), right of x = 0.8 mm. Surface energy / (Gc x path length x
     Gc_eff/Gc) within 5% of 1 (measured 0.970)."""
