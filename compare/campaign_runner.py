@@ -296,9 +296,9 @@ def _study_runs(st, base, methods, fixed, sweep, zipped, where, version) -> list
         keys = [k for k in sweep if _applies(k, method)]
         zkeys = [k for k in zipped if _applies(k, method)]
         zrows = list(zip(*(zipped[k] for k in zkeys))) if zkeys else [()]
+        fixed_here = [(k, v) for k, v in fixed.items() if _applies(k, method)]
         for combo, zrow in itertools.product(itertools.product(*(sweep[k] for k in keys)), zrows):
             overrides = tuple(zip(keys, combo)) + tuple(zip(zkeys, zrow))
-            fixed_here = [(k, v) for k, v in fixed.items() if _applies(k, method)]
             scene = _derived_scene(base, fixed_here + list(overrides), where,
                                    f"{where} ({method}, {dict(overrides)})")
             resolved = scene.to_dict()

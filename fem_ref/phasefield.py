@@ -596,22 +596,21 @@ class _PhaseField:
         return total, all_converged, substeps
 
     def _state(self):
-        """What a load step changes, to undo it."""
-        return (self.u.x.array.copy(), self.d.x.array.copy(), self.H.x.array.copy(), self.force,
-                self.lb.array.copy())
+        """What a load step changes, to undo it (the bounds are reset from d_prev each sweep)."""
+        return self.u.x.array.copy(), self.d.x.array.copy(), self.H.x.array.copy(), self.force
 
     def _restore(self, state):
-        u, d, H, self.force, lb = state
+        u, d, H, self.force = state
         self.u.x.array[:] = u
         self.d.x.array[:] = d
         self.H.x.array[:] = H
-        self.lb.array[:] = lb
         self.u.x.scatter_forward()
         self.d.x.scatter_forward()
 
     def _book_work(self, target):
         """External work of the substep just converged (trapezoid in force and load point)."""
-        F, lp, _ = self._force_and_load_point(target)
+        self.step_output = self._force_and_load_point(target)  # the last substep's is record()'s
+        F, lp, _ = self.step_output
         self.work += 0.5 * (F + self.F_prev) * (lp - self.lp_prev)
         self.F_prev, self.lp_prev = F, lp
 
@@ -664,7 +663,7 @@ class _PhaseField:
     def record(self, n, target, sweeps):
         """Outputs of step n: force, works, energies, probes, fields."""
         p, out, compat, u = self.p, self.out, self.compat, self.u
-        F, lp, out["control"][n] = self._force_and_load_point(target)
+        F, lp, out["control"][n] = self.step_output  # booked by advance() at the step's target
         out["force"][n], out["load_point"][n] = F, lp
         out["work"][n] = self.work  # summed over the substeps by advance()
         out["elastic"][n] = compat.assemble_scalar(self.forms["el"], self.comm)
