@@ -309,8 +309,21 @@ def report_section(name: str, runs, figs: Path, md: list, body: list):
     md += [f"### {name}: crack paths, DEM against phase-field FEM", ""] + lines + ["", f"![cracks](figures/{png.name})", ""]
     import base64
     img = "data:image/png;base64," + base64.b64encode(png.read_bytes()).decode()
-    body.append(f"<h3>{_html.escape(name)}: crack paths, DEM against phase-field FEM</h3><pre>"
-                + _html.escape("\n".join(lines)) + f"</pre><figure><img src=\"{img}\" alt=\"cracks\"></figure>")
+    body.append(f"<h3>{_html.escape(name)}: crack paths, DEM against phase-field FEM</h3>"
+                + _lines_html(lines) + f"<figure><img src=\"{img}\" alt=\"cracks\"></figure>")
+
+
+def _lines_html(lines: list[str]) -> str:
+    """The section's markdown lines as HTML: the pipe table as a table, the rest as paragraphs."""
+    import html as _html
+    rows = [ln for ln in lines if ln.startswith("|") and not ln.startswith("|---")]
+    cells = [[_html.escape(c.strip()) for c in ln.strip("|").split("|")] for ln in rows]
+    table = ""
+    if cells:
+        table = ("<table><tr>" + "".join(f"<th>{c}</th>" for c in cells[0]) + "</tr>"
+                 + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in cells[1:]) + "</table>")
+    text = "".join(f"<p>{_html.escape(ln)}</p>" for ln in lines if ln.strip() and not ln.startswith("|"))
+    return table + text
 
 
 def section_lines(c: dict) -> list[str]:

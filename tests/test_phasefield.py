@@ -215,6 +215,9 @@ def test_compare_runs_and_report_section_on_synthetic_run_directories(tmp_path):
     text = "\n".join(md)
     assert f"Path distance: mean {c['mean_distance'] * 1e3:.2f} mm" in text and "peak load FEM/DEM 0.833" in text
     assert (tmp_path / "figs" / "nb-cracks.png").is_file()
+    html = "".join(body)  # the HTML report: a real table and paragraphs, not the markdown source
+    assert "<th>DEM</th><th>FEM</th>" in html and "<td>kink at the notch</td>" in html and "|---" not in html
+    assert "<p>Path distance: mean" in html and html.count("<img") == 1
 
 
 @pytest.mark.fem
